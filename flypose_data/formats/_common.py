@@ -1,0 +1,69 @@
+"""Small helpers shared by the readers: text decoding, number parsing, image lookup."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+from ..source import SourceImage, SourceLayout
+
+
+def read_text(path: Path) -> str:
+    """UTF-8 with or without BOM; CRLF and lone CR become LF."""
+    raw = path.read_bytes()
+    text = raw.decode("utf-8-sig", errors="replace")
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    return text
+
+
+def finite_floats(tokens: list[str]) -> list[float] | None:
+    """Parse tokens as finite floats, or None if any is not a number (NaN and inf included)."""
+    try:
+        values = [float(t) for t in tokens]
+    except ValueError:
+        return None
+    if not all(math.isfinite(v) for v in values):
+        return None
+    return values
+
+
+def rel_posix(path: Path, root: Path) -> str:
+    return path.relative_to(root).as_posix()
+
+
+def index_images(root: Path, exts: tuple[str, ...]) -> dict[str, str]:
+    """Map lower-cased stem (with sub-folder) -> relative POSIX path, for the images under root.
+
+    Extensions match case-insensitively (HERIDAL ships .JPG, repackaged copies .jpg).
+    """
+    index: dict[str, str] = {}
+    if not root.is_dir():
+        return index
+    want = tuple(e.lower() for e in exts)
+    root_s = str(root)
+    for dirpath, dirnames, filenames in os.walk(root_s):
+        dirnames.sort()
+        rel_dir = os.path.relpath(dirpath, root_s)
+        for name in sorted(filenames):
+            stem, ext = os.path.splitext(name)
+            if ext.lower() not in want:
+                continue
+            rel = name if rel_dir == "." else f"{Path(rel_dir).as_posix()}/{name}"
+            key = stem.lower() if rel_dir == "." else f"{Path(rel_dir).as_posix()}/{stem}".lower()
+            index.setdefault(key, rel)
+    return index
+
+
+def background_images(layout: SourceLayout, index: dict[str, str], used: set[str],
+                      annotation_file: str) -> list[SourceImage]:
+    """Images under the root that no annotation file mentions: kept as background images."""
+    out = []
+    for key, rel in sorted(index.items()):
+        if rel in used:
+            continue
+        if layout.split_list is not None and Path(key).name not in layout.split_list:
+            continue
+        out.append(SourceImage(file_name=rel, annotation_file=annotation_file))
+    return out

@@ -1,0 +1,122 @@
+"""COCO-style json: COCO itself, SeaDronesSee, TinyPerson, VTUAV-det, HIT-UAV's json.
+
+Quirks handled on purpose (see ../shared/formats): HIT-UAV writes ``annotation`` (singular) and
+``filename`` and uses 0-based category ids; SeaDronesSee and HIT-UAV omit ``iscrowd`` and
+sometimes ``area``; TinyPerson marks don't-care boxes with ``ignore``/``uncertain``/``logo``/
+``in_dense_image`` flags instead of ``iscrowd``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+
+from ..io import read_json
+from ..ledger import Ledger
+from ..source import SourceImage, SourceLayout, SourceObject
+
+NAME = "coco_json"
+
+# Annotation keys passed on to the card's ignore rules and the output attributes.
+FLAG_KEYS = ("iscrowd", "ignore", "uncertain", "logo", "in_dense_image", "difficult",
+             "occlusion", "truncation", "num_keypoints")
+IMAGE_STANDARD_KEYS = {"id", "file_name", "filename", "width", "height"}
+
+
+def detect(path: Path) -> bool:
+    path = Path(path)
+    if path.is_dir() or path.suffix.lower() != ".json":
+        return False
+    try:
+        data = read_json(path)
+    except Exception:
+        return False
+    return isinstance(data, dict) and "images" in data and (
+        "annotations" in data or "annotation" in data)
+
+
+def _valid_box(bbox) -> bool:
+    return (isinstance(bbox, (list, tuple)) and len(bbox) == 4
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in bbox))
+
+
+def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[SourceImage]:
+    for ann_path in layout.annotation_files:
+        yield from _read_file(ann_path, ledger)
+
+
+def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
+    rel = ann_path.name
+    data = read_json(ann_path)
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
+        ledger.image_problem(rel, "not_a_coco_file", "expected a json object with an 'images' list")
+        return
+    anns = data.get("annotations")
+    if anns is None:
+        anns = data.get("annotation", [])  # HIT-UAV normal_json
+    categories = {c.get("id"): str(c.get("name")) for c in data.get("categories", [])
+                  if isinstance(c, dict)}
+
+    images: dict = {}
+    for n, img in enumerate(data["images"]):
+        if not isinstance(img, dict) or "id" not in img:
+            ledger.image_problem(rel, "invalid_image_record", f"images[{n}] has no id")
+            continue
+        file_name = img.get("file_name", img.get("filename"))
+        if not isinstance(file_name, str) or not file_name:
+            ledger.image_problem(rel, "invalid_image_record", f"image id {img['id']} has no file_name")
+            continue
+        if img["id"] in images:
+            ledger.image_problem(rel, "duplicate_image_id",
+                                 f"image id {img['id']} appears twice; the first one is kept")
+            continue
+        w, h = img.get("width"), img.get("height")
+        fields = {k: v for k, v in img.items() if k not in IMAGE_STANDARD_KEYS}
+        images[img["id"]] = SourceImage(
+            file_name=file_name, annotation_file=rel, source_id=img["id"],
+            width=int(w) if isinstance(w, (int, float)) and w > 0 else None,
+            height=int(h) if isinstance(h, (int, float)) and h > 0 else None,
+            fields=fields)
+
+    seen_ids: set = set()
+    for n, ann in enumerate(anns):
+        if not isinstance(ann, dict):
+            ledger.drop(rel, "invalid_annotation", source_id=f"annotations[{n}]")
+            continue
+        aid = ann.get("id", f"annotations[{n}]")
+        if aid in seen_ids:
+            ledger.drop(rel, "duplicate_annotation_id", source_id=aid,
+                        detail="an earlier annotation has the same id; ids must be unique")
+            continue
+        seen_ids.add(aid)
+        image = images.get(ann.get("image_id"))
+        if image is None:
+            ledger.drop(rel, "annotation_without_image", source_id=aid,
+                        detail=f"image_id {ann.get('image_id')!r} is not in images[]")
+            continue
+        cat = ann.get("category_id")
+        if cat not in categories:
+            ledger.drop(rel, "unknown_category", source_id=aid,
+                        detail=f"category_id {cat!r} is not in categories[]")
+            continue
+        bbox = ann.get("bbox")
+        if not _valid_box(bbox):
+            ledger.drop(rel, "invalid_bbox", source_id=aid, detail=f"bbox {bbox!r}")
+            continue
+        if bbox[2] < 0 or bbox[3] < 0:
+            ledger.drop(rel, "negative_size", source_id=aid, detail=f"bbox {bbox!r}")
+            continue
+        kpts = ann.get("keypoints")
+        if kpts is not None:
+            if (not isinstance(kpts, list) or len(kpts) != 51
+                    or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in kpts)):
+                ledger.drop(rel, "invalid_keypoints", source_id=aid,
+                            detail="keypoints must be 51 finite numbers (17 x [x, y, v])")
+                continue
+        fields = {k: ann[k] for k in FLAG_KEYS if k in ann}
+        image.objects.append(SourceObject(
+            label=categories[cat], bbox=tuple(float(v) for v in bbox), source_id=aid,
+            fields=fields, keypoints=[float(v) for v in kpts] if kpts is not None else None))
+    yield from images.values()

@@ -1,0 +1,67 @@
+"""Image files: sizes from headers, full decode checks, and paths that never leave their root."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path, PurePosixPath
+
+import imagesize
+
+
+def safe_relative(file_name: str) -> str | None:
+    """The POSIX relative form of `file_name`, or None if it is absolute or climbs out with '..'."""
+    name = file_name.replace("\\", "/")
+    if not name or name.startswith("/") or (len(name) > 1 and name[1] == ":"):
+        return None
+    parts = PurePosixPath(name).parts
+    if any(p == ".." for p in parts):
+        return None
+    return PurePosixPath(*[p for p in parts if p != "."]).as_posix()
+
+
+def inside(path: Path, root: Path) -> bool:
+    """True when `path`, with symlinks resolved, lies under `root` (also resolved)."""
+    try:
+        path.resolve().relative_to(root.resolve())
+        return True
+    except ValueError:
+        return False
+
+
+def header_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from the file header, without decoding; None when unreadable."""
+    try:
+        w, h = imagesize.get(str(path))
+    except (OSError, ValueError):
+        return None
+    return (int(w), int(h)) if w > 0 and h > 0 else None
+
+
+def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
+    """Decode fully. Returns ((w, h), None) or (None|size, problem) for unreadable/truncated files."""
+    import cv2
+    import numpy as np
+
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        return None, f"image_unreadable: {exc.strerror}"
+    # libjpeg decodes a truncated file with grey fill and only a warning: check the end marker.
+    lower = path.suffix.lower()
+    truncated = (lower in (".jpg", ".jpeg") and not data.rstrip(b"\0").endswith(b"\xff\xd9")) or (
+        lower == ".png" and b"IEND" not in data[-16:])
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        return None, "image_unreadable: the decoder could not read it"
+    size = (int(img.shape[1]), int(img.shape[0]))
+    if truncated:
+        return size, "image_truncated: the file ends before the image data does"
+    return size, None
+
+
+def decode_many(paths: list[Path]) -> list[tuple[tuple[int, int] | None, str | None]]:
+    """decode_check over all cores (OpenCV releases the GIL while decoding)."""
+    workers = max(1, min(8, os.cpu_count() or 1))
+    with ThreadPoolExecutor(workers) as pool:
+        return list(pool.map(decode_check, paths))

@@ -1,0 +1,21 @@
+"""Where the shipped data lives: inside the wheel (flypose_data/_data) or the source checkout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .errors import FlyposeError
+
+_PKG = Path(__file__).resolve().parent
+
+
+def data_dir(name: str) -> Path:
+    """`converters`, `schemas` or `recipes`: the wheel copy first, then the checkout's top level."""
+    for candidate in (_PKG / "_data" / name, _PKG.parent / name):
+        if candidate.is_dir():
+            return candidate
+    raise FlyposeError(f"shipped folder {name!r} not found next to {_PKG}; reinstall flypose-data")
+
+
+def sample_dir() -> Path:
+    return _PKG / "sample"
