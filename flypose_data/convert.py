@@ -44,11 +44,13 @@ def _first_existing(patterns: list[str], source: Path, split: str, want_files: b
     for pattern in patterns:
         pat = pattern.format(split=split)
         if want_files:
-            hits = sorted(Path(p) for p in glob.glob(str(source / pat)) if os.path.isfile(p))
+            hits = sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if os.path.isfile(p))
             if hits:
                 return pat, hits
-        elif (source / pat).is_dir():
-            return pat, [source / pat]
+        else:
+            dirs = sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if os.path.isdir(p))
+            if dirs:
+                return pat, dirs[:1]
     return patterns[0].format(split=split), []
 
 
@@ -189,9 +191,10 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         if verify_images:
             size, problem = decoded[name]
             if problem:
-                ledger.image_problem(name, problem.split(":")[0], problem.split(": ", 1)[1])
+                code, detail = problem.split(": ", 1)
+                ledger.image_problem(name, code, detail)
                 if size is None:
-                    _drop_all(ledger, image, "image_unreadable")
+                    _drop_all(ledger, image, code)
                     continue
             if w and h and size != (w, h):
                 ledger.image_problem(name, "image_size_mismatch",

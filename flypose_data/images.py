@@ -48,15 +48,14 @@ def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
     except OSError as exc:
         return None, f"image_unreadable: {exc.strerror}"
     # libjpeg decodes a truncated file with grey fill and only a warning: check the end marker.
-    lower = path.suffix.lower()
-    truncated = (lower in (".jpg", ".jpeg") and not data.rstrip(b"\0").endswith(b"\xff\xd9")) or (
-        lower == ".png" and b"IEND" not in data[-16:])
+    truncated = (data[:2] == b"\xff\xd8" and not data.rstrip(b"\0").endswith(b"\xff\xd9")) or (
+        data[:4] == b"\x89PNG" and b"IEND" not in data[-16:])
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        return None, "image_unreadable: the decoder could not read it"
-    size = (int(img.shape[1]), int(img.shape[0]))
+    size = None if img is None else (int(img.shape[1]), int(img.shape[0]))
     if truncated:
         return size, "image_truncated: the file ends before the image data does"
+    if img is None:
+        return None, "image_unreadable: the decoder could not read it"
     return size, None
 
 

@@ -1,0 +1,70 @@
+"""Shared fixtures: blank images of a given size, and native source layouts built from tests/data."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+DATA = Path(__file__).parent / "data"
+
+
+def write_image(path: Path, width: int, height: int, channels: int = 3) -> Path:
+    """A small-entropy image with a real header of the given size."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    shape = (height, width) if channels == 1 else (height, width, channels)
+    img = np.full(shape, 90, np.uint8)
+    assert cv2.imwrite(str(path), img), path
+    return path
+
+
+@pytest.fixture
+def visdrone_split(tmp_path: Path) -> Path:
+    """The three real VisDrone label files in their native split layout, with 1920x1080 JPEGs."""
+    root = tmp_path / "VisDrone2019-DET-val"
+    (root / "annotations").mkdir(parents=True)
+    for txt in sorted((DATA / "visdrone").glob("*.txt")):
+        shutil.copy(txt, root / "annotations" / txt.name)
+        write_image(root / "images" / f"{txt.stem}.jpg", 1920, 1080)
+    return root
+
+
+@pytest.fixture
+def hit_uav_json(tmp_path: Path) -> Path:
+    root = tmp_path / "normal_json"
+    (root / "annotations").mkdir(parents=True)
+    shutil.copy(DATA / "hit_uav/normal_json/val.json", root / "annotations/val.json")
+    for xml in (DATA / "hit_uav/normal_xml").glob("*.xml"):
+        write_image(root / "val" / f"{xml.stem}.jpg", 640, 512, channels=1)
+    return root
+
+
+@pytest.fixture
+def hit_uav_xml(tmp_path: Path) -> Path:
+    root = tmp_path / "normal_xml"
+    (root / "Annotations").mkdir(parents=True)
+    stems = []
+    for xml in sorted((DATA / "hit_uav/normal_xml").glob("*.xml")):
+        shutil.copy(xml, root / "Annotations" / xml.name)
+        write_image(root / "JPEGImages" / f"{xml.stem}.jpg", 640, 512, channels=1)
+        stems.append(xml.stem)
+    (root / "ImageSets/Main").mkdir(parents=True)
+    (root / "ImageSets/Main/val.txt").write_text("\n".join(stems) + "\n")
+    return root
+
+
+@pytest.fixture
+def manipal_split(tmp_path: Path) -> Path:
+    root = tmp_path / "manipal_test"
+    (root / "Test Labels").mkdir(parents=True)
+    for txt in sorted((DATA / "manipal_uav").glob("*.txt")):
+        shutil.copy(txt, root / "Test Labels" / txt.name)
+        write_image(root / "Test Samples" / f"{txt.stem}.png", 1280, 720)
+    return root

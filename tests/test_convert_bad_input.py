@@ -1,0 +1,208 @@
+"""Bad input: converted correctly or recorded with file and line; never a traceback."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flypose_data.cards import load_card
+from flypose_data.cli import main
+from flypose_data.convert import convert, write_result
+from flypose_data.errors import StrictModeError
+
+from .conftest import write_image
+
+
+def visdrone_root(tmp_path: Path, files: dict[str, bytes], size=(100, 80)) -> Path:
+    root = tmp_path / "vd"
+    (root / "annotations").mkdir(parents=True, exist_ok=True)
+    for stem, data in files.items():
+        (root / "annotations" / f"{stem}.txt").write_bytes(data)
+        write_image(root / "images" / f"{stem}.jpg", *size)
+    return root
+
+
+def test_text_quirks_are_read_correctly(tmp_path):
+    root = visdrone_root(tmp_path, {
+        "crlf": b"1,2,10,20,1,1,0,0\r\n3,4,10,20,1,2,0,1\r\n",
+        "bom": b"\xef\xbb\xbf1,2,10,20,1,1,0,0\n",
+        "trailing": b"1,2,10,20,1,1,0,0,\n\n\n5,5,5,5,1,1,0,0,\n",
+        "empty": b"",
+        "café_图": b"1,2,10,20,1,1,0,0\n",
+    })
+    result = convert(load_card("visdrone"), root)
+    led = result.ledger
+    assert (led.read, led.kept, led.dropped) == (6, 6, 0)
+    names = {im["file_name"] for im in result.coco["images"]}
+    assert "café_图.jpg" in names and "empty.jpg" in names  # empty file: a background image
+    empty_id = next(im["id"] for im in result.coco["images"] if im["file_name"] == "empty.jpg")
+    assert not [a for a in result.coco["annotations"] if a["image_id"] == empty_id]
+
+
+def test_malformed_lines_are_recorded_with_file_and_line(tmp_path):
+    root = visdrone_root(tmp_path, {"bad": (
+        b"1,2,10,20,1,1,0,0\n"      # 1 ok
+        b"1,2,10,20,1,1,0\n"        # 2 wrong field count
+        b"1,2,x,20,1,1,0,0\n"       # 3 non-numeric
+        b"1,2,nan,20,1,1,0,0\n"     # 4 NaN
+        b"1,2,-5,20,1,1,0,0\n"      # 5 negative size
+        b"500,500,10,10,1,1,0,0\n"  # 6 entirely outside a 100x80 image
+    )})
+    result = convert(load_card("visdrone"), root)
+    by_line = {d["line"]: d["reason"] for d in result.ledger.drops}
+    assert by_line == {2: "malformed_line", 3: "malformed_line", 4: "malformed_line",
+                       5: "negative_size", 6: "degenerate_box"}
+    assert all(d["file"] == "bad.txt" for d in result.ledger.drops)
+    assert result.ledger.kept == 1 and result.ledger.balanced()
+    with pytest.raises(StrictModeError, match=r"bad.txt line 2: malformed_line"):
+        convert(load_card("visdrone"), root, strict=True)
+
+
+def test_label_without_image_drops_its_objects(tmp_path):
+    root = visdrone_root(tmp_path, {"a": b"1,2,10,20,1,1,0,0\n"})
+    (root / "annotations/orphan.txt").write_text("1,2,10,20,1,1,0,0\n4,4,4,4,1,2,0,0\n")
+    result = convert(load_card("visdrone"), root)
+    assert result.ledger.dropped_by_reason == {"image_not_found": 2}
+    assert result.ledger.image_problems[0]["reason"] == "image_not_found"
+    assert [im["file_name"] for im in result.coco["images"]] == ["a.jpg"]
+
+
+def test_coco_json_defects(tmp_path):
+    src = tmp_path / "ann.json"
+    src.write_text(json.dumps({
+        "images": [{"id": 1, "file_name": "a.jpg", "width": 100, "height": 100},
+                   {"id": 1, "file_name": "dup.jpg", "width": 100, "height": 100},
+                   {"id": 2, "file_name": "/etc/passwd", "width": 100, "height": 100},
+                   {"id": 3, "file_name": "../../escape.jpg", "width": 100, "height": 100},
+                   {"id": 4, "file_name": "sub\\win.jpg", "width": 100, "height": 100}],
+        "annotations": [
+            {"id": 1, "image_id": 1, "category_id": 1, "bbox": [1, 1, 10, 10]},
+            {"id": 1, "image_id": 1, "category_id": 1, "bbox": [2, 2, 10, 10]},
+            {"id": 2, "image_id": 99, "category_id": 1, "bbox": [1, 1, 10, 10]},
+            {"id": 3, "image_id": 1, "category_id": 42, "bbox": [1, 1, 10, 10]},
+            {"id": 4, "image_id": 1, "category_id": 1, "bbox": [1, 1, "x", 10]},
+            {"id": 5, "image_id": 2, "category_id": 1, "bbox": [1, 1, 10, 10]},
+            {"id": 6, "image_id": 3, "category_id": 1, "bbox": [1, 1, 10, 10]},
+            {"id": 7, "image_id": 4, "category_id": 1, "bbox": [1, 1, 10, 10], "keypoints": [1, 2]},
+            {"id": 8, "image_id": 4, "category_id": 1, "bbox": [1, 1, 10, 10]},
+        ],
+        "categories": [{"id": 1, "name": "person"}]}))
+    result = convert(load_card("coco_person"), src)
+    reasons = {d["source_id"]: d["reason"] for d in result.ledger.drops}
+    assert reasons == {1: "duplicate_annotation_id", 2: "annotation_without_image",
+                       3: "unknown_category", 4: "invalid_bbox", 5: "unsafe_file_name",
+                       6: "unsafe_file_name", 7: "invalid_keypoints"}
+    problems = [p["reason"] for p in result.ledger.image_problems]
+    assert problems.count("unsafe_file_name") == 2 and "duplicate_image_id" in problems
+    assert sorted(im["file_name"] for im in result.coco["images"]) == ["a.jpg", "sub/win.jpg"]
+    assert result.ledger.kept == 2 and result.ledger.balanced()
+
+
+def test_hit_uav_style_missing_fields_and_zero_ids(tmp_path):
+    src = tmp_path / "val.json"
+    src.write_text(json.dumps({
+        "images": [{"id": 0, "filename": "1_60_50_0_00001.jpg", "width": 640, "height": 512}],
+        "annotation": [{"id": 0, "image_id": 0, "category_id": 0, "bbox": [1, 1, 3, 4]}],
+        "categories": [{"id": 0, "name": "Person"}, {"id": 4, "name": "DontCare"}]}))
+    result = convert(load_card("hit_uav"), src)
+    ann = result.coco["annotations"][0]
+    assert (ann["iscrowd"], ann["area"], ann["bbox"]) == (0, 12.0, [1.0, 1.0, 3.0, 4.0])
+
+
+def test_truncated_and_wrong_size_images_with_verify(tmp_path):
+    root = visdrone_root(tmp_path, {"ok": b"1,1,5,5,1,1,0,0\n", "cut": b"1,1,5,5,1,1,0,0\n"})
+    data = (root / "images/cut.jpg").read_bytes()
+    (root / "images/cut.jpg").write_bytes(data[: len(data) // 2])
+    (root / "images/junk.jpg").write_bytes(b"not an image")
+    (root / "annotations/junk.txt").write_text("1,1,5,5,1,1,0,0\n")
+    result = convert(load_card("visdrone"), root, verify_images=True)
+    reasons = sorted(p["reason"] for p in result.ledger.image_problems)
+    assert reasons == ["image_truncated", "image_unreadable"]
+    assert set(result.ledger.dropped_by_reason) <= {"image_unreadable", "image_truncated"}
+    assert result.ledger.dropped_by_reason["image_unreadable"] == 1
+
+    src = tmp_path / "sz.json"
+    src.write_text(json.dumps({"images": [{"id": 1, "file_name": "ok.jpg", "width": 50, "height": 50}],
+                               "annotations": [], "categories": [{"id": 1, "name": "person"}]}))
+    r = convert(load_card("coco_person"), src, images_root=root / "images", verify_images=True)
+    assert r.ledger.image_problems[0]["reason"] == "image_size_mismatch"
+    assert (r.coco["images"][0]["width"], r.coco["images"][0]["height"]) == (100, 80)
+
+
+def test_symlink_out_of_root_is_refused(tmp_path):
+    root = visdrone_root(tmp_path, {"a": b"1,1,5,5,1,1,0,0\n"})
+    outside = write_image(tmp_path / "secret.jpg", 100, 80)
+    (root / "images/a.jpg").unlink()
+    (root / "images/a.jpg").symlink_to(outside)
+    result = convert(load_card("visdrone"), root)
+    assert result.ledger.image_problems[0]["reason"] == "outside_root"
+    assert result.coco["images"] == []
+
+
+def test_same_input_same_bytes(visdrone_split, tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    write_result(convert(load_card("visdrone"), visdrone_split, images_root_label="x"), a)
+    write_result(convert(load_card("visdrone"), visdrone_split, images_root_label="x"), b)
+    assert a.read_bytes() == b.read_bytes()
+    assert (tmp_path / "a.report.json").read_bytes() != b""
+
+
+line = st.one_of(
+    st.tuples(st.integers(-20, 120), st.integers(-20, 120), st.integers(-3, 60), st.integers(-3, 60),
+              st.integers(0, 1), st.integers(0, 12), st.integers(0, 1), st.integers(0, 2)
+              ).map(lambda t: ",".join(map(str, t))),
+    st.text(alphabet="0123456789,.-xn ", max_size=30),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.lists(line, max_size=25), min_size=1, max_size=4))
+def test_accounting_invariant_holds(tmp_path_factory, files):
+    tmp = tmp_path_factory.mktemp("prop")
+    root = visdrone_root(tmp, {f"f{i}": "\n".join(lines).encode() for i, lines in enumerate(files)})
+    result = convert(load_card("visdrone"), root)
+    led = result.ledger
+    nonblank = sum(1 for lines in files for ln in "\n".join(lines).split("\n") if ln.strip())
+    assert led.read == nonblank
+    assert led.read == led.kept + led.ignored + led.dropped
+    assert len(result.coco["annotations"]) == led.kept + led.ignored
+    assert sum(led.dropped_by_reason.values()) == led.dropped == len(led.drops)
+    for a in result.coco["annotations"]:
+        x, y, w, h = a["bbox"]
+        assert w >= 1 and h >= 1 and x >= 0 and y >= 0 and x + w <= 100 and y + h <= 80
+
+
+def test_cli_convert_errors_are_one_line(tmp_path, visdrone_split):
+    runner = CliRunner()
+    res = runner.invoke(main, ["convert", "nosuch", str(tmp_path), "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 2 and res.output.startswith("error: no dataset card named 'nosuch'")
+    assert "Traceback" not in res.output
+    res = runner.invoke(main, ["convert", "visdrone", str(tmp_path / "missing"), "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 2 and "source not found" in res.output
+    res = runner.invoke(main, ["convert", "visdrone", str(visdrone_split), "--split", "nope", "-o", "x.json"])
+    assert res.exit_code == 2 and "no split 'nope'" in res.output
+    root = visdrone_root(tmp_path, {"bad": b"1,2\n"})
+    res = runner.invoke(main, ["convert", "visdrone", str(root), "--strict", "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 1 and "bad.txt line 1: malformed_line" in res.output
+    assert not (tmp_path / "o.json").exists()
+
+
+def test_cli_convert_list_help_and_run(tmp_path, visdrone_split):
+    runner = CliRunner()
+    res = runner.invoke(main, ["convert", "--list"])
+    assert res.exit_code == 0 and "visdrone" in res.output and "presumed" in res.output
+    res = runner.invoke(main, ["convert", "visdrone", "--help"])
+    assert res.exit_code == 0 and "annotations/*.txt" in res.output
+    out = tmp_path / "o.json"
+    res = runner.invoke(main, ["convert", "visdrone", str(visdrone_split), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((tmp_path / "o.report.json").read_text())
+    assert rep["read"] == rep["kept"] + rep["ignored"] + rep["dropped"] > 0
+    res = runner.invoke(main, ["convert", "generic", "--format", "voc", "--person-class", "p",
+                               str(tmp_path), "-o", str(out)])
+    assert res.exit_code == 2 and "no annotation files" in res.output
