@@ -112,5 +112,73 @@ def convert_cmd(ctx, dataset, source, output, split, images_root, annotations_gl
     _print_conversion(result, output, report_path, quiet)
 
 
+def _progress(quiet: bool):
+    """Messages on a terminal, nothing when piped or --quiet."""
+    if quiet or not sys.stderr.isatty():
+        return None
+    return lambda msg: click.echo(msg, err=True)
+
+
+@main.command("build")
+@click.argument("recipe", type=click.Path(path_type=Path))
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@click.option("--link", is_flag=True, help="Also build OUT/images/ as a symlink tree.")
+@click.option("--copy", is_flag=True, help="Also build OUT/images/ as a copy.")
+@click.option("--hash-images", is_flag=True, help="Find exact-duplicate images by content hash.")
+@click.option("--strict", is_flag=True, help="Stop at the first conversion problem.")
+@click.option("--quiet", is_flag=True, help="Print nothing on success.")
+def build_cmd(recipe, out_dir, link, copy, hash_images, strict, quiet):
+    """Convert, filter and merge the sources of RECIPE into one COCO person file per output set."""
+    from .build import build
+    from .stats import format_table
+
+    result = build(recipe, out_dir, link=link, copy=copy, hash_images=hash_images, strict=strict,
+                   log=_progress(quiet))
+    if quiet:
+        return
+    for name, rows in result.stats.items():
+        coco = result.sets[name]
+        click.echo(f"\n{name} ({result.recipe.outputs[name].role}): {len(coco['images'])} images, "
+                   f"{len(coco['annotations'])} annotations -> {result.set_files[name]}")
+        click.echo(format_table(rows))
+    click.echo("\nconversion (read = kept + don't-care + dropped):")
+    for key, rep in sorted(result.reports.items()):
+        reasons = ", ".join(f"{r} {n}" for r, n in rep["dropped_by_reason"].items())
+        problems = f"; {len(rep['image_problems'])} image problem(s)" if rep["image_problems"] else ""
+        click.echo(f"  {key:<24} {rep['read']:>6} = {rep['kept']} + {rep['ignored']} + {rep['dropped']}"
+                   f"{f'  ({reasons})' if reasons else ''}{problems}")
+    click.echo(f"converted {len(result.converted)} source split(s), reused {len(result.reused)}; "
+               f"reports in {out_dir / 'converted'}")
+    click.echo(f"manifest {result.manifest_path}\nstats    {result.stats_path}")
+    if link or copy:
+        click.echo(f"images   {out_dir / 'images'}")
+
+
+@main.command("stats")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--by", help="Group by an image attribute (e.g. source, modality, split).")
+@click.option("--csv", "csv_path", type=click.Path(path_type=Path), help="Also write CSV.")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), help="Also write JSON.")
+@click.option("--plot", "plot_path", type=click.Path(path_type=Path), help="PNG of the box-size distribution.")
+def stats_cmd(file, by, csv_path, json_path, plot_path):
+    """Images, persons, don't-care regions, box sizes, modality and altitude of a COCO person FILE."""
+    from .coco import load_coco
+    from .io import atomic_write_bytes, write_json
+    from .stats import compute_stats, format_table, plot_box_sizes, to_csv
+
+    coco = load_coco(file)
+    rows = compute_stats(coco, by=by)
+    click.echo(format_table(rows))
+    if csv_path:
+        atomic_write_bytes(csv_path, to_csv(rows).encode())
+        click.echo(f"csv  {csv_path}")
+    if json_path:
+        write_json(json_path, rows, indent=True)
+        click.echo(f"json {json_path}")
+    if plot_path:
+        plot_box_sizes(coco, plot_path, by=by or "source")
+        click.echo(f"plot {plot_path}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

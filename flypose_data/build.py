@@ -1,0 +1,345 @@
+"""Build merged training and test sets from a recipe: convert (cached), filter, merge, check, write."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import orjson
+
+from . import __version__
+from .convert import convert, resolve_layout, write_result
+from .errors import FlyposeError
+from .io import read_json, sha256_file, write_json
+from .keypoints import PERSON_CATEGORY
+from .recipe import Recipe, SourceSpec, SplitSpec, load_recipe
+from .stats import compute_stats
+
+Progress = Callable[[str], None]
+
+
+@dataclass
+class BuildResult:
+    out_dir: Path
+    recipe: Recipe
+    sets: dict[str, dict]                       # output name -> COCO dict
+    set_files: dict[str, Path]
+    manifest_path: Path
+    stats_path: Path
+    stats: dict[str, list[dict]]
+    reports: dict[str, dict] = field(default_factory=dict)  # 'source:split' -> conversion report
+    reused: list[str] = field(default_factory=list)
+    converted: list[str] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------- conversion, with a cache
+
+
+def _fingerprint(spec: SourceSpec, split: SplitSpec) -> str:
+    """Changes when anything the conversion reads changes: card, options, annotation and image files."""
+    layout = resolve_layout(spec.card, split.path, split.split, split.images_root, split.annotations)
+    h = hashlib.sha256()
+    h.update(orjson.dumps([__version__, spec.card.sha256, str(split.path), str(layout.images_root),
+                           split.annotations, spec.point_box_size]))
+    for f in layout.annotation_files:
+        st = f.stat()
+        h.update(f"{f}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    if layout.images_root.is_dir():
+        for dirpath, dirnames, filenames in os.walk(layout.images_root):
+            dirnames.sort()
+            for name in sorted(filenames):
+                st = os.stat(os.path.join(dirpath, name))
+                h.update(f"{dirpath}/{name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
+
+
+def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict, strict: bool,
+               log: Progress) -> tuple[dict, dict, bool]:
+    """The converted COCO dict and its report, reused when its inputs have not changed."""
+    key = f"{spec.name}:{split.split}"
+    path = out_dir / "converted" / spec.name / f"{split.split}.json"
+    report_path = path.with_name(f"{split.split}.report.json")
+    fp = _fingerprint(spec, split)
+    entry = index.get(key)
+    if path.exists() and entry is not None:
+        if sha256_file(path) != entry["sha256"]:
+            raise FlyposeError(
+                f"{path} was changed since the last build (its sha256 differs from the build index); "
+                "delete it to convert again, or restore it")
+        if entry["fingerprint"] == fp and report_path.exists():
+            log(f"reuse    {key}  ({path.relative_to(out_dir)})")
+            return read_json(path), read_json(report_path), True
+    log(f"convert  {key}")
+    result = convert(spec.card, split.path, split=split.split, images_root=split.images_root,
+                     annotations=split.annotations, strict=strict,
+                     point_box_size=spec.point_box_size)
+    write_result(result, path, report_path)
+    index[key] = {"fingerprint": fp, "sha256": sha256_file(path)}
+    return result.coco, read_json(report_path), False
+
+
+# ---------------------------------------------------------------- filters
+
+
+def _keep_fraction(name: str, fraction: float) -> bool:
+    """Deterministic: the same image is kept for the same fraction on every run and machine."""
+    digest = hashlib.sha256(name.encode()).digest()
+    return int.from_bytes(digest[:8], "big") / 2 ** 64 < fraction
+
+
+def apply_filters(coco: dict, filters: dict[str, Any]) -> tuple[dict, dict[str, int]]:
+    """Source filters: modality, min_box_side (persons below become don't-care), background images."""
+    counts = {"images_removed_modality": 0, "persons_made_dont_care": 0, "background_images_removed": 0}
+    modalities = filters.get("modality")
+    images = coco["images"]
+    if modalities:
+        before = len(images)
+        images = [im for im in images if im["attributes"].get("modality") in modalities]
+        counts["images_removed_modality"] = before - len(images)
+    keep_ids = {im["id"] for im in images}
+    anns = [dict(a) for a in coco["annotations"] if a["image_id"] in keep_ids]
+    min_side = filters.get("min_box_side")
+    if min_side:
+        for a in anns:
+            if a["iscrowd"] == 0 and min(a["bbox"][2], a["bbox"][3]) < min_side:
+                a["iscrowd"] = 1
+                a["attributes"] = {**a["attributes"], "ignore_reason": f"min_box_side<{min_side:g}"}
+                counts["persons_made_dont_care"] += 1
+    background = filters.get("background", "keep")
+    if background != "keep":
+        with_person = {a["image_id"] for a in anns if a["iscrowd"] == 0}
+        fraction = 0.0 if background == "drop" else float(background)
+        before = len(images)
+        images = [im for im in images
+                  if im["id"] in with_person or _keep_fraction(im["file_name"], fraction)]
+        counts["background_images_removed"] = before - len(images)
+        keep_ids = {im["id"] for im in images}
+        anns = [a for a in anns if a["image_id"] in keep_ids]
+    return {**coco, "images": images, "annotations": anns}, counts
+
+
+# ---------------------------------------------------------------- merge
+
+
+def split_merged_name(file_name: str) -> tuple[str, str]:
+    """'source/split/rel/path.jpg' -> ('source/split', 'rel/path.jpg')."""
+    source, split, rel = file_name.split("/", 2)
+    return f"{source}/{split}", rel
+
+
+def real_path(roots: dict[str, Path], file_name: str) -> str:
+    """The resolved path of a merged set's image, from its prefix -> images root table."""
+    prefix, rel = split_merged_name(file_name)
+    return os.path.realpath(roots[prefix] / rel)
+
+
+def _hash_images(paths: list[Path]) -> list[str]:
+    workers = max(1, min(8, os.cpu_count() or 1))
+    with ThreadPoolExecutor(workers) as pool:  # hashlib releases the GIL on large buffers
+        return list(pool.map(sha256_file, paths))
+
+
+def merge(parts: list[tuple[str, str, dict, Path]], role: str, repeats: dict[str, int],
+          set_name: str) -> tuple[dict, list[list], dict[str, Path]]:
+    """Merge converted parts (source, split, coco, images_root) with new stable ids.
+
+    Returns the COCO dict, the id map [new_id, 'source:split', converted_id, original_id] and the
+    prefix -> images root table. An image file reached by two parts of one set is an error.
+    """
+    images, anns, id_map, roots = [], [], [], {}
+    seen: dict[str, str] = {}
+    for source, split, coco, root in parts:
+        prefix = f"{source}/{split}"
+        roots[prefix] = root
+        by_image: dict[int, list[dict]] = {}
+        for a in coco["annotations"]:
+            by_image.setdefault(a["image_id"], []).append(a)
+        copies = repeats.get(source, 1) if role == "train" else 1
+        for im in coco["images"]:
+            real = os.path.realpath(root / im["file_name"])
+            other = seen.get(real)
+            if other is not None and other != f"{source}:{split}":
+                raise FlyposeError(
+                    f"output {set_name!r}: image {real} comes from both {other} and {source}:{split}; "
+                    "remove one of them from the set")
+            seen[real] = f"{source}:{split}"
+            for rep in range(copies):
+                new_id = len(images) + 1
+                attrs = {**im["attributes"], "source_image_id": im["id"]}
+                if copies > 1:
+                    attrs["repeat_index"] = rep
+                images.append({**im, "id": new_id, "file_name": f"{prefix}/{im['file_name']}",
+                               "attributes": attrs})
+                id_map.append([new_id, f"{source}:{split}", im["id"], im["attributes"].get("original_id")])
+                for a in by_image.get(im["id"], ()):
+                    anns.append({**a, "id": len(anns) + 1, "image_id": new_id})
+    coco = {
+        "info": {"description": f"flypose-data merged set {set_name!r}",
+                 "flypose": {"tool_version": __version__, "set": set_name, "role": role,
+                             "area_rule": "area = w * h of the box after clipping to the image (no masks)"}},
+        "licenses": [],
+        "categories": [PERSON_CATEGORY],
+        "images": images,
+        "annotations": anns,
+    }
+    return coco, id_map, roots
+
+
+def _check_leakage(sets: dict[str, dict], roles: dict[str, str], roots: dict[str, dict[str, Path]],
+                   hashes: dict[str, str] | None) -> None:
+    """A hard error when one image (same file, or same bytes with --hash-images) is in train and test."""
+    def keys(name: str) -> dict[str, str]:
+        out = {}
+        for im in sets[name]["images"]:
+            real = real_path(roots[name], im["file_name"])
+            out[hashes[real] if hashes else real] = im["file_name"]
+        return out
+
+    train = [n for n, r in roles.items() if r == "train"]
+    held_out = [n for n, r in roles.items() if r != "train"]
+    for t in train:
+        tk = keys(t)
+        for h in held_out:
+            for key, name in keys(h).items():
+                if key in tk:
+                    how = "the same bytes as" if hashes else "the same file as"
+                    raise FlyposeError(
+                        f"image {name!r} of held-out set {h!r} is {how} {tk[key]!r} of training set "
+                        f"{t!r}; remove it from one of them (train/test leakage)")
+
+
+# ---------------------------------------------------------------- the build
+
+
+def build(recipe_path: str | Path, out_dir: str | Path, *, link: bool = False, copy: bool = False,
+          hash_images: bool = False, strict: bool = False, log: Progress | None = None) -> BuildResult:
+    """Run a recipe. Everything is checked before any output set is written."""
+    if link and copy:
+        raise FlyposeError("choose one of --link and --copy")
+    log = log or (lambda msg: None)
+    recipe = load_recipe(recipe_path)
+    out_dir = Path(out_dir)
+    index_path = out_dir / "converted" / "index.json"
+    index = read_json(index_path) if index_path.exists() else {}
+
+    needed = sorted({ref for o in recipe.outputs.values() for ref in o.include})
+    converted: dict[tuple[str, str], dict] = {}
+    reports: dict[tuple[str, str], dict] = {}
+    filter_counts: dict[str, dict] = {}
+    reused, fresh = [], []
+    for source, split in needed:
+        spec = recipe.sources[source]
+        coco, report, was_reused = _converted(spec, spec.splits[split], out_dir, index, strict, log)
+        (reused if was_reused else fresh).append(f"{source}:{split}")
+        coco, counts = apply_filters(coco, spec.filters)
+        converted[(source, split)] = coco
+        reports[(source, split)] = report
+        filter_counts[f"{source}:{split}"] = counts
+    write_json(index_path, index, indent=True)
+
+    def images_root(source: str, split: str) -> Path:
+        spec = recipe.sources[source]
+        s = spec.splits[split]
+        layout = resolve_layout(spec.card, s.path, split, s.images_root, s.annotations)
+        return layout.images_root.resolve()
+
+    sets, id_maps, set_roots = {}, {}, {}
+    repeats = {n: s.repeat for n, s in recipe.sources.items()}
+    for name, out in recipe.outputs.items():
+        parts = [(src, split, converted[(src, split)], images_root(src, split)) for src, split in out.include]
+        sets[name], id_maps[name], set_roots[name] = merge(parts, out.role, repeats, name)
+
+    hashes = None
+    duplicates: dict[str, list[list[str]]] = {}
+    if hash_images:
+        paths = sorted({real_path(set_roots[n], im["file_name"]) for n in sets for im in sets[n]["images"]})
+        log(f"hashing  {len(paths)} images")
+        hashes = dict(zip(paths, _hash_images([Path(p) for p in paths])))
+        for n, coco in sets.items():
+            by_hash: dict[str, list[str]] = {}
+            for im in coco["images"]:
+                if im["attributes"].get("repeat_index", 0):
+                    continue
+                by_hash.setdefault(hashes[real_path(set_roots[n], im["file_name"])], []).append(im["file_name"])
+            dups = [names for names in by_hash.values() if len(names) > 1]
+            if dups:
+                duplicates[n] = sorted(dups)
+    _check_leakage(sets, {n: o.role for n, o in recipe.outputs.items()}, set_roots, hashes)
+
+    # All checks passed: write the sets, the manifest and the stats.
+    set_files, stats = {}, {}
+    for name, coco in sets.items():
+        set_files[name] = write_json(out_dir / f"{name}.json", coco)
+        stats[name] = compute_stats(coco, by="source")
+    if link or copy:
+        _materialise(out_dir / "images", sets, set_roots, link=link)
+    manifest = {
+        "recipe": recipe.name,
+        "recipe_file": str(recipe.path),
+        "recipe_sha256": sha256_file(recipe.path),
+        "tool_version": __version__,
+        "images_dir": "images" if (link or copy) else None,
+        "sources": {
+            src: {"card": spec.card.name, "card_sha256": spec.card.sha256, "repeat": spec.repeat,
+                  "filters": spec.filters,
+                  "splits": {split: {"root": s.root,
+                                     "converted": f"converted/{src}/{split}.json",
+                                     "converted_sha256": index.get(f"{src}:{split}", {}).get("sha256"),
+                                     "accounting": {k: reports[(src, split)][k] for k in ("read", "kept", "ignored", "dropped")}
+                                     if (src, split) in reports else None,
+                                     "filtered": filter_counts.get(f"{src}:{split}")}
+                             for split, s in spec.splits.items()}}
+            for src, spec in recipe.sources.items()},
+        "outputs": {
+            name: {"file": f"{name}.json", "role": recipe.outputs[name].role,
+                   "include": [f"{s}:{p}" for s, p in recipe.outputs[name].include],
+                   "images": len(coco["images"]), "annotations": len(coco["annotations"]),
+                   "sha256": sha256_file(set_files[name]),
+                   "image_roots": {k: str(v) for k, v in sorted(set_roots[name].items())},
+                   "duplicates": duplicates.get(name, []),
+                   "id_map": {"columns": ["image_id", "source:split", "converted_image_id", "original_id"],
+                              "rows": id_maps[name]}}
+            for name, coco in sets.items()},
+    }
+    manifest_path = write_json(out_dir / "manifest.json", manifest, indent=True)
+    stats_path = write_json(out_dir / "stats.json", {n: {"by_source": rows, "total": compute_stats(sets[n])[0]}
+                                                     for n, rows in stats.items()}, indent=True)
+    return BuildResult(out_dir=out_dir, recipe=recipe, sets=sets, set_files=set_files,
+                       manifest_path=manifest_path, stats_path=stats_path, stats=stats,
+                       reports={f"{s}:{p}": r for (s, p), r in reports.items()},
+                       reused=reused, converted=fresh)
+
+
+def _materialise(images_dir: Path, sets: dict[str, dict], roots: dict[str, dict[str, Path]], link: bool) -> None:
+    """A folder a training job can point at: images/<source>/<split>/<file> as symlinks or copies."""
+    done: set[str] = set()
+    for name, coco in sets.items():
+        for im in coco["images"]:
+            fn = im["file_name"]
+            if fn in done:
+                continue
+            done.add(fn)
+            src = Path(real_path(roots[name], fn))
+            dst = images_dir / fn
+            if not src.is_file():
+                continue  # the converter already reported it; nothing to link
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            tmp = dst.with_name(f".{dst.name}.tmp")
+            if tmp.exists() or tmp.is_symlink():
+                tmp.unlink()
+            if link:
+                os.symlink(src, tmp)
+            else:
+                shutil.copy2(src, tmp)
+            os.replace(tmp, dst)
+
+
+def resolve_image(manifest: dict, set_name: str, file_name: str) -> Path:
+    """Where the image `file_name` of a merged set lies on disk, from the build manifest."""
+    prefix, rel = split_merged_name(file_name)
+    return Path(manifest["outputs"][set_name]["image_roots"][prefix]) / rel
