@@ -67,7 +67,8 @@ def _role(name: str) -> str:
     return "test"
 
 
-def load_recipe(path: str | Path) -> Recipe:
+def load_recipe(path: str | Path, check_roots: bool = True) -> Recipe:
+    """Validate and resolve a recipe. `check_roots=False` checks everything but the data on disk."""
     path = Path(path)
     data = read_yaml(path)
     locate = lambda keys: yaml_line(path, keys)  # noqa: E731
@@ -101,7 +102,7 @@ def load_recipe(path: str | Path) -> Recipe:
             if root is None:
                 raise fail(["sources", i], f"source {name!r} split {split!r} has no root")
             resolved = resolve_root(root, base)
-            if not resolved.exists():
+            if check_roots and not resolved.exists():
                 raise fail(["sources", i, "splits" if "root" in spec else "root"],
                            f"source root {root!r} of {name}:{split} not found ({resolved})")
             splits[split] = SplitSpec(
