@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +16,7 @@ import orjson
 from . import __version__
 from .convert import convert, resolve_layout, write_result
 from .errors import FlyposeError
-from .io import read_json, sha256_file, write_json
+from .io import atomic_write_bytes, dumps_json, gc_paused, read_json, sha256_bytes, sha256_file, write_json
 from .keypoints import PERSON_CATEGORY
 from .recipe import Recipe, SourceSpec, SplitSpec, load_recipe
 from .stats import compute_stats
@@ -27,14 +28,28 @@ Progress = Callable[[str], None]
 class BuildResult:
     out_dir: Path
     recipe: Recipe
-    sets: dict[str, dict]                       # output name -> COCO dict
     set_files: dict[str, Path]
+    counts: dict[str, dict[str, int]]           # output name -> images, annotations
     manifest_path: Path
     stats_path: Path
-    stats: dict[str, list[dict]]
-    reports: dict[str, dict] = field(default_factory=dict)  # 'source:split' -> conversion report
+    stats: dict[str, list[dict]]                 # output name -> stats rows by source
+    summaries: dict[str, dict] = field(default_factory=dict)  # 'source:split' -> accounting summary
     reused: list[str] = field(default_factory=list)
     converted: list[str] = field(default_factory=list)
+
+    def load_set(self, name: str) -> dict:
+        """The merged COCO dict of one output set, read back from its file."""
+        return read_json(self.set_files[name])
+
+    def report(self, ref: str) -> dict:
+        """The full conversion report of 'source:split' (every drop with file and line)."""
+        source, split = ref.split(":", 1)
+        return read_json(self.out_dir / "converted" / source / f"{split}.report.json")
+
+
+def _summary(report: dict) -> dict:
+    keys = ("read", "kept", "ignored", "dropped", "dropped_by_reason")
+    return {**{k: report[k] for k in keys}, "image_problems": len(report["image_problems"])}
 
 
 # ---------------------------------------------------------------- conversion, with a cache
@@ -60,7 +75,7 @@ def _fingerprint(spec: SourceSpec, split: SplitSpec) -> str:
 
 def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict, strict: bool,
                log: Progress) -> tuple[dict, dict, bool]:
-    """The converted COCO dict and its report, reused when its inputs have not changed."""
+    """The converted COCO dict and its accounting summary, reused when its inputs have not changed."""
     key = f"{spec.name}:{split.split}"
     path = out_dir / "converted" / spec.name / f"{split.split}.json"
     report_path = path.with_name(f"{split.split}.report.json")
@@ -71,16 +86,17 @@ def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict, s
             raise FlyposeError(
                 f"{path} was changed since the last build (its sha256 differs from the build index); "
                 "delete it to convert again, or restore it")
-        if entry["fingerprint"] == fp and report_path.exists():
+        if entry["fingerprint"] == fp and report_path.exists() and "summary" in entry:
             log(f"reuse    {key}  ({path.relative_to(out_dir)})")
-            return read_json(path), read_json(report_path), True
+            return read_json(path), entry["summary"], True
     log(f"convert  {key}")
     result = convert(spec.card, split.path, split=split.split, images_root=split.images_root,
                      annotations=split.annotations, strict=strict,
                      point_box_size=spec.point_box_size)
     write_result(result, path, report_path)
-    index[key] = {"fingerprint": fp, "sha256": sha256_file(path)}
-    return result.coco, read_json(report_path), False
+    summary = _summary(result.report())
+    index[key] = {"fingerprint": fp, "sha256": sha256_file(path), "summary": summary}
+    return result.coco, summary, False
 
 
 # ---------------------------------------------------------------- filters
@@ -102,14 +118,18 @@ def apply_filters(coco: dict, filters: dict[str, Any]) -> tuple[dict, dict[str, 
         images = [im for im in images if im["attributes"].get("modality") in modalities]
         counts["images_removed_modality"] = before - len(images)
     keep_ids = {im["id"] for im in images}
-    anns = [dict(a) for a in coco["annotations"] if a["image_id"] in keep_ids]
+    anns = coco["annotations"] if not modalities else [a for a in coco["annotations"] if a["image_id"] in keep_ids]
     min_side = filters.get("min_box_side")
     if min_side:
+        reason = f"min_box_side<{min_side:g}"
+        out = []
         for a in anns:
-            if a["iscrowd"] == 0 and min(a["bbox"][2], a["bbox"][3]) < min_side:
-                a["iscrowd"] = 1
-                a["attributes"] = {**a["attributes"], "ignore_reason": f"min_box_side<{min_side:g}"}
+            if a["iscrowd"] == 0 and (a["bbox"][2] < min_side or a["bbox"][3] < min_side):
+                # a new dict: the input stays as it was (it may feed several outputs)
+                a = {**a, "iscrowd": 1, "attributes": {**a["attributes"], "ignore_reason": reason}}
                 counts["persons_made_dont_care"] += 1
+            out.append(a)
+        anns = out
     background = filters.get("background", "keep")
     if background != "keep":
         with_person = {a["image_id"] for a in anns if a["iscrowd"] == 0}
@@ -133,9 +153,12 @@ def split_merged_name(file_name: str) -> tuple[str, str]:
 
 
 def real_path(roots: dict[str, Path], file_name: str) -> str:
-    """The resolved path of a merged set's image, from its prefix -> images root table."""
+    """The path of a merged set's image, from its prefix -> (resolved) images root table.
+
+    Roots are resolved once; the converter already refused images that resolve outside them.
+    """
     prefix, rel = split_merged_name(file_name)
-    return os.path.realpath(roots[prefix] / rel)
+    return os.path.join(str(roots[prefix]), rel)
 
 
 def _hash_images(paths: list[Path]) -> list[str]:
@@ -150,34 +173,46 @@ def merge(parts: list[tuple[str, str, dict, Path]], role: str, repeats: dict[str
 
     Returns the COCO dict, the id map [new_id, 'source:split', converted_id, original_id] and the
     prefix -> images root table. An image file reached by two parts of one set is an error.
+    Images keep their order within a part, and annotations follow their image.
     """
     images, anns, id_map, roots = [], [], [], {}
     seen: dict[str, str] = {}
     for source, split, coco, root in parts:
-        prefix = f"{source}/{split}"
+        ref, prefix = f"{source}:{split}", f"{source}/{split}"
         roots[prefix] = root
-        by_image: dict[int, list[dict]] = {}
-        for a in coco["annotations"]:
-            by_image.setdefault(a["image_id"], []).append(a)
+        root_s = str(root)
         copies = repeats.get(source, 1) if role == "train" else 1
+        # image id -> list of new ids (one per copy)
+        new_ids: dict[int, list[int]] = {}
         for im in coco["images"]:
-            real = os.path.realpath(root / im["file_name"])
-            other = seen.get(real)
-            if other is not None and other != f"{source}:{split}":
+            real = os.path.join(root_s, im["file_name"])
+            other = seen.setdefault(real, ref)
+            if other != ref:
                 raise FlyposeError(
-                    f"output {set_name!r}: image {real} comes from both {other} and {source}:{split}; "
+                    f"output {set_name!r}: image {real} comes from both {other} and {ref}; "
                     "remove one of them from the set")
-            seen[real] = f"{source}:{split}"
+            ids = new_ids[im["id"]] = []
             for rep in range(copies):
                 new_id = len(images) + 1
+                ids.append(new_id)
                 attrs = {**im["attributes"], "source_image_id": im["id"]}
                 if copies > 1:
                     attrs["repeat_index"] = rep
                 images.append({**im, "id": new_id, "file_name": f"{prefix}/{im['file_name']}",
                                "attributes": attrs})
-                id_map.append([new_id, f"{source}:{split}", im["id"], im["attributes"].get("original_id")])
-                for a in by_image.get(im["id"], ()):
-                    anns.append({**a, "id": len(anns) + 1, "image_id": new_id})
+                id_map.append([new_id, ref, im["id"], im["attributes"].get("original_id")])
+        if copies == 1:
+            start = len(anns) + 1
+            anns.extend({**a, "id": start + k, "image_id": new_ids[a["image_id"]][0]}
+                        for k, a in enumerate(coco["annotations"]))
+        else:
+            by_image: dict[int, list[dict]] = {}
+            for a in coco["annotations"]:
+                by_image.setdefault(a["image_id"], []).append(a)
+            for im in coco["images"]:
+                for new_id in new_ids[im["id"]]:
+                    for a in by_image.get(im["id"], ()):
+                        anns.append({**a, "id": len(anns) + 1, "image_id": new_id})
     coco = {
         "info": {"description": f"flypose-data merged set {set_name!r}",
                  "flypose": {"tool_version": __version__, "set": set_name, "role": role,
@@ -190,12 +225,12 @@ def merge(parts: list[tuple[str, str, dict, Path]], role: str, repeats: dict[str
     return coco, id_map, roots
 
 
-def _check_leakage(sets: dict[str, dict], roles: dict[str, str], roots: dict[str, dict[str, Path]],
+def _check_leakage(set_images: dict[str, list[dict]], roles: dict[str, str], roots: dict[str, dict[str, Path]],
                    hashes: dict[str, str] | None) -> None:
     """A hard error when one image (same file, or same bytes with --hash-images) is in train and test."""
     def keys(name: str) -> dict[str, str]:
         out = {}
-        for im in sets[name]["images"]:
+        for im in set_images[name]:
             real = real_path(roots[name], im["file_name"])
             out[hashes[real] if hashes else real] = im["file_name"]
         return out
@@ -221,63 +256,74 @@ def build(recipe_path: str | Path, out_dir: str | Path, *, link: bool = False, c
     """Run a recipe. Everything is checked before any output set is written."""
     if link and copy:
         raise FlyposeError("choose one of --link and --copy")
-    log = log or (lambda msg: None)
+    with gc_paused():
+        return _build(Path(recipe_path), Path(out_dir), link, copy, hash_images, strict,
+                      log or (lambda msg: None))
+
+
+def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images: bool,
+           strict: bool, log: Progress) -> BuildResult:
     recipe = load_recipe(recipe_path)
-    out_dir = Path(out_dir)
     index_path = out_dir / "converted" / "index.json"
     index = read_json(index_path) if index_path.exists() else {}
 
-    needed = sorted({ref for o in recipe.outputs.values() for ref in o.include})
+    uses = Counter(ref for o in recipe.outputs.values() for ref in o.include)
     converted: dict[tuple[str, str], dict] = {}
-    reports: dict[tuple[str, str], dict] = {}
+    summaries: dict[str, dict] = {}
     filter_counts: dict[str, dict] = {}
     reused, fresh = [], []
-    for source, split in needed:
+    for source, split in sorted(uses):
         spec = recipe.sources[source]
-        coco, report, was_reused = _converted(spec, spec.splits[split], out_dir, index, strict, log)
+        coco, summary, was_reused = _converted(spec, spec.splits[split], out_dir, index, strict, log)
         (reused if was_reused else fresh).append(f"{source}:{split}")
         coco, counts = apply_filters(coco, spec.filters)
         converted[(source, split)] = coco
-        reports[(source, split)] = report
+        summaries[f"{source}:{split}"] = summary
         filter_counts[f"{source}:{split}"] = counts
     write_json(index_path, index, indent=True)
 
     def images_root(source: str, split: str) -> Path:
         spec = recipe.sources[source]
         s = spec.splits[split]
-        layout = resolve_layout(spec.card, s.path, split, s.images_root, s.annotations)
-        return layout.images_root.resolve()
+        return resolve_layout(spec.card, s.path, split, s.images_root, s.annotations).images_root.resolve()
 
-    sets, id_maps, set_roots = {}, {}, {}
+    # Merge one set at a time, keep its bytes and images, and free what no later set needs.
+    payloads, set_images, id_maps, set_roots, stats, counts_out = {}, {}, {}, {}, {}, {}
     repeats = {n: s.repeat for n, s in recipe.sources.items()}
     for name, out in recipe.outputs.items():
         parts = [(src, split, converted[(src, split)], images_root(src, split)) for src, split in out.include]
-        sets[name], id_maps[name], set_roots[name] = merge(parts, out.role, repeats, name)
+        coco, id_maps[name], set_roots[name] = merge(parts, out.role, repeats, name)
+        stats[name] = compute_stats(coco, by="source", include_total=True)
+        payloads[name] = dumps_json(coco)
+        set_images[name] = coco["images"]
+        counts_out[name] = {"images": len(coco["images"]), "annotations": len(coco["annotations"])}
+        del coco, parts
+        for ref in out.include:
+            uses[ref] -= 1
+            if uses[ref] == 0:
+                del converted[ref]
 
     hashes = None
     duplicates: dict[str, list[list[str]]] = {}
     if hash_images:
-        paths = sorted({real_path(set_roots[n], im["file_name"]) for n in sets for im in sets[n]["images"]})
+        paths = sorted({real_path(set_roots[n], im["file_name"]) for n in set_images for im in set_images[n]})
         log(f"hashing  {len(paths)} images")
         hashes = dict(zip(paths, _hash_images([Path(p) for p in paths])))
-        for n, coco in sets.items():
+        for n, images in set_images.items():
             by_hash: dict[str, list[str]] = {}
-            for im in coco["images"]:
+            for im in images:
                 if im["attributes"].get("repeat_index", 0):
                     continue
                 by_hash.setdefault(hashes[real_path(set_roots[n], im["file_name"])], []).append(im["file_name"])
             dups = [names for names in by_hash.values() if len(names) > 1]
             if dups:
                 duplicates[n] = sorted(dups)
-    _check_leakage(sets, {n: o.role for n, o in recipe.outputs.items()}, set_roots, hashes)
+    _check_leakage(set_images, {n: o.role for n, o in recipe.outputs.items()}, set_roots, hashes)
 
     # All checks passed: write the sets, the manifest and the stats.
-    set_files, stats = {}, {}
-    for name, coco in sets.items():
-        set_files[name] = write_json(out_dir / f"{name}.json", coco)
-        stats[name] = compute_stats(coco, by="source")
+    set_files = {name: atomic_write_bytes(out_dir / f"{name}.json", data) for name, data in payloads.items()}
     if link or copy:
-        _materialise(out_dir / "images", sets, set_roots, link=link)
+        _materialise(out_dir / "images", set_images, set_roots, link=link)
     manifest = {
         "recipe": recipe.name,
         "recipe_file": str(recipe.path),
@@ -290,36 +336,36 @@ def build(recipe_path: str | Path, out_dir: str | Path, *, link: bool = False, c
                   "splits": {split: {"root": s.root,
                                      "converted": f"converted/{src}/{split}.json",
                                      "converted_sha256": index.get(f"{src}:{split}", {}).get("sha256"),
-                                     "accounting": {k: reports[(src, split)][k] for k in ("read", "kept", "ignored", "dropped")}
-                                     if (src, split) in reports else None,
+                                     "accounting": summaries.get(f"{src}:{split}"),
                                      "filtered": filter_counts.get(f"{src}:{split}")}
                              for split, s in spec.splits.items()}}
             for src, spec in recipe.sources.items()},
         "outputs": {
             name: {"file": f"{name}.json", "role": recipe.outputs[name].role,
                    "include": [f"{s}:{p}" for s, p in recipe.outputs[name].include],
-                   "images": len(coco["images"]), "annotations": len(coco["annotations"]),
-                   "sha256": sha256_file(set_files[name]),
+                   **counts_out[name],
+                   "sha256": sha256_bytes(payloads[name]),
                    "image_roots": {k: str(v) for k, v in sorted(set_roots[name].items())},
                    "duplicates": duplicates.get(name, []),
                    "id_map": {"columns": ["image_id", "source:split", "converted_image_id", "original_id"],
                               "rows": id_maps[name]}}
-            for name, coco in sets.items()},
+            for name in payloads},
     }
     manifest_path = write_json(out_dir / "manifest.json", manifest, indent=True)
-    stats_path = write_json(out_dir / "stats.json", {n: {"by_source": rows, "total": compute_stats(sets[n])[0]}
+    stats_path = write_json(out_dir / "stats.json", {n: {"by_source": rows[:-1], "total": rows[-1]}
                                                      for n, rows in stats.items()}, indent=True)
-    return BuildResult(out_dir=out_dir, recipe=recipe, sets=sets, set_files=set_files,
-                       manifest_path=manifest_path, stats_path=stats_path, stats=stats,
-                       reports={f"{s}:{p}": r for (s, p), r in reports.items()},
+    return BuildResult(out_dir=out_dir, recipe=recipe, set_files=set_files, counts=counts_out,
+                       manifest_path=manifest_path, stats_path=stats_path,
+                       stats={n: rows[:-1] for n, rows in stats.items()}, summaries=summaries,
                        reused=reused, converted=fresh)
 
 
-def _materialise(images_dir: Path, sets: dict[str, dict], roots: dict[str, dict[str, Path]], link: bool) -> None:
+def _materialise(images_dir: Path, set_images: dict[str, list[dict]], roots: dict[str, dict[str, Path]],
+                 link: bool) -> None:
     """A folder a training job can point at: images/<source>/<split>/<file> as symlinks or copies."""
     done: set[str] = set()
-    for name, coco in sets.items():
-        for im in coco["images"]:
+    for name, images in set_images.items():
+        for im in images:
             fn = im["file_name"]
             if fn in done:
                 continue

@@ -137,14 +137,14 @@ def build_cmd(recipe, out_dir, link, copy, hash_images, strict, quiet):
     if quiet:
         return
     for name, rows in result.stats.items():
-        coco = result.sets[name]
-        click.echo(f"\n{name} ({result.recipe.outputs[name].role}): {len(coco['images'])} images, "
-                   f"{len(coco['annotations'])} annotations -> {result.set_files[name]}")
+        n = result.counts[name]
+        click.echo(f"\n{name} ({result.recipe.outputs[name].role}): {n['images']} images, "
+                   f"{n['annotations']} annotations -> {result.set_files[name]}")
         click.echo(format_table(rows))
     click.echo("\nconversion (read = kept + don't-care + dropped):")
-    for key, rep in sorted(result.reports.items()):
+    for key, rep in sorted(result.summaries.items()):
         reasons = ", ".join(f"{r} {n}" for r, n in rep["dropped_by_reason"].items())
-        problems = f"; {len(rep['image_problems'])} image problem(s)" if rep["image_problems"] else ""
+        problems = f"; {rep['image_problems']} image problem(s)" if rep["image_problems"] else ""
         click.echo(f"  {key:<24} {rep['read']:>6} = {rep['kept']} + {rep['ignored']} + {rep['dropped']}"
                    f"{f'  ({reasons})' if reasons else ''}{problems}")
     click.echo(f"converted {len(result.converted)} source split(s), reused {len(result.reused)}; "

@@ -14,7 +14,7 @@ from .cards import DatasetCard
 from .errors import FlyposeError
 from .formats import get_reader
 from .images import decode_many, header_size, inside, safe_relative
-from .io import dumps_json, read_text_lines, write_json
+from .io import dumps_json, gc_paused, read_text_lines, write_json
 from .keypoints import PERSON_CATEGORY
 from .ledger import Ledger
 from .source import SourceImage, SourceLayout, SourceObject
@@ -141,6 +141,7 @@ def _ignore_reason(card: DatasetCard, obj: SourceObject) -> str | None:
     return None
 
 
+@gc_paused()
 def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
             images_root: str | Path | None = None, annotations: str | None = None,
             strict: bool = False, verify_images: bool = False,

@@ -30,22 +30,31 @@ def _columns(coco: dict) -> dict[str, np.ndarray]:
     }
 
 
-def compute_stats(coco: dict, by: str | None = None) -> list[dict[str, Any]]:
-    """One row for the whole file, or one per value of image attribute `by` (e.g. 'source')."""
+def compute_stats(coco: dict, by: str | None = None, include_total: bool = False) -> list[dict[str, Any]]:
+    """One row for the whole file, or one per value of image attribute `by` (e.g. 'source').
+
+    With `include_total`, a last row ('all') covers the whole file.
+    """
     cols = _columns(coco)
     images = coco["images"]
-    if by is None:
-        groups = {"all": images}
-    else:
-        groups = {}
+    key_name = by or "set"
+    groups: dict[str, list[dict]] = {}
+    if by is not None:
         for im in images:
             groups.setdefault(str(im.get("attributes", {}).get(by, "?")), []).append(im)
     rows = []
-    for key in sorted(groups):
-        ims = groups[key]
-        ids = np.fromiter((im["id"] for im in ims), np.int64, len(ims))
-        mask = np.isin(cols["image_id"], ids)
-        rows.append({by or "set": key, **_stats_for(ims, {k: v[mask] for k, v in cols.items()})})
+    if groups:
+        group_of = {}
+        for g, key in enumerate(sorted(groups)):
+            for im in groups[key]:
+                group_of[im["id"]] = g
+        ann_group = np.fromiter((group_of.get(i, -1) for i in cols["image_id"].tolist()), np.int64,
+                                len(cols["image_id"]))
+        for g, key in enumerate(sorted(groups)):
+            mask = ann_group == g
+            rows.append({key_name: key, **_stats_for(groups[key], {k: v[mask] for k, v in cols.items()})})
+    if by is None or include_total:
+        rows.append({key_name: "all", **_stats_for(images, cols)})
     return rows
 
 

@@ -34,6 +34,8 @@ def test_sample_build_outputs(sample_build):
     for name, path in res.set_files.items():
         gt = COCO(str(path))
         coco = json.loads(path.read_text())
+        assert coco == res.load_set(name)
+        assert res.counts[name] == {"images": len(coco["images"]), "annotations": len(coco["annotations"])}
         assert len(gt.getImgIds()) == len(coco["images"]) > 0
         assert [im["id"] for im in coco["images"]] == list(range(1, len(coco["images"]) + 1))
         assert [a["id"] for a in coco["annotations"]] == list(range(1, len(coco["annotations"]) + 1))
@@ -45,12 +47,12 @@ def test_sample_build_outputs(sample_build):
 
 def test_sample_build_counts_follow_the_reports(sample_build):
     res = sample_build
-    train = res.sets["train"]
+    train = res.load_set("train")
     per_source = {}
     for im in train["images"]:
         per_source.setdefault(im["attributes"]["source"], set()).add(im["id"])
     # visdrone: repeat 2, min_box_side 4 turns small persons into don't-care regions
-    vd_report = res.reports["visdrone:train"]
+    vd_report = res.summaries["visdrone:train"]
     vd_anns = [a for a in train["annotations"] if a["image_id"] in per_source["visdrone"]]
     assert len(vd_anns) == 2 * (vd_report["kept"] + vd_report["ignored"])
     made = [a for a in vd_anns if a["attributes"].get("ignore_reason", "").startswith("min_box_side")]
@@ -62,13 +64,13 @@ def test_sample_build_counts_follow_the_reports(sample_build):
     with_person = {a["image_id"] for a in train["annotations"] if a["iscrowd"] == 0}
     assert manipal_ids <= with_person
     # planted defects are in the reports, with file and line
-    drops = res.reports["visdrone:train"]["drops"]
+    drops = res.report("visdrone:train")["drops"]
     lines = (sample_dir() / "visdrone/train/annotations/s0001.txt").read_text().splitlines()
     zero_h = lines.index("200,100,5,0,1,1,0,0") + 1
     assert {"file": "s0001.txt", "line": zero_h, "reason": "degenerate_box"}.items() <= next(
         d for d in drops if d["reason"] == "degenerate_box").items()
     assert any(d["reason"] == "malformed_line" and d["file"] == "s0002.txt" for d in drops)
-    sds = res.reports["seadronessee:train"]["dropped_by_reason"]
+    sds = res.summaries["seadronessee:train"]["dropped_by_reason"]
     assert sds["annotation_without_image"] == 1 and sds["negative_size"] == 1
 
 
@@ -78,7 +80,7 @@ def test_id_map_points_back_to_source_ids(sample_build):
     rows = manifest["outputs"]["test-aerial"]["id_map"]["rows"]
     sds = json.loads((sample_dir() / "seadronessee/annotations/instances_val.json").read_text())
     by_new = {r[0]: r for r in rows}
-    for im in res.sets["test-aerial"]["images"]:
+    for im in res.load_set("test-aerial")["images"]:
         new_id, ref, conv_id, orig = by_new[im["id"]]
         assert ref == f"{im['attributes']['source']}:{im['attributes']['split']}"
         if ref == "seadronessee:val":
