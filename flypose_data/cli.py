@@ -180,5 +180,41 @@ def stats_cmd(file, by, csv_path, json_path, plot_path):
         click.echo(f"plot {plot_path}")
 
 
+@main.command("eval")
+@click.argument("gt", type=click.Path(path_type=Path))
+@click.argument("results", type=click.Path(path_type=Path))
+@click.option("--type", "iou_type", type=click.Choice(["bbox", "keypoints"]), default="bbox", show_default=True)
+@click.option("--max-dets", help="Caps per image, e.g. 1,10,100, or 'auto' (from the most persons in one image).")
+@click.option("--area-ranges", default="coco", show_default=True, help="coco, tiny (adds TinyPerson's), or a YAML/JSON file.")
+@click.option("--sigmas", type=click.Path(path_type=Path), help="OKS sigmas: a YAML/JSON list or {keypoint: sigma}.")
+@click.option("--by", help="Also evaluate per value of an image attribute (e.g. source).")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), help="Write the numbers as JSON.")
+@click.option("--plot", "plot_path", type=click.Path(path_type=Path), help="Write PR curves as PNG.")
+def eval_cmd(gt, results, iou_type, max_dets, area_ranges, sigmas, by, json_path, plot_path):
+    """Score RESULTS (a COCO results list) against GT exactly as pycocotools does, and more."""
+    from .evaluate import evaluate, format_summary, plot_pr
+    from .io import write_json
+
+    res = evaluate(gt, results, iou_type, max_dets=max_dets, area_ranges=area_ranges, sigmas=sigmas, by=by)
+    click.echo(format_summary(res))
+    if json_path:
+        write_json(json_path, res.to_dict(), indent=True)
+        click.echo(f"json {json_path}")
+    if plot_path:
+        plot_pr(res, plot_path)
+        click.echo(f"plot {plot_path}")
+
+
+@main.command("eval-table")
+@click.argument("suite", type=click.Path(path_type=Path))
+@click.option("--format", "fmt", type=click.Choice(["markdown", "csv"]), default="markdown", show_default=True)
+def eval_table_cmd(suite, fmt):
+    """AP and AR per test set of SUITE.yaml and their image-weighted average, as in the paper."""
+    from .eval_table import format_csv, format_markdown, run_suite
+
+    table = run_suite(suite)
+    click.echo(format_markdown(table) if fmt == "markdown" else format_csv(table), nl=fmt == "markdown")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,0 +1,85 @@
+"""flypose-data eval against pycocotools on a dense aerial scene and a COCO-val-like set.
+
+    python benchmarks/eval.py [--scale 1.0] [--cases dense,cocoval] [--types bbox,keypoints]
+
+Cases: dense = 1,000 images x 150 persons; cocoval = 5,000 images, ~36k persons. Each engine runs
+in its own child process so its peak memory is its own. Prints time, peak RSS and the ratio.
+Targets: at least 20x faster than pycocotools on the dense scene, no more memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CASES = {"dense": dict(n_images=1000, persons_per_image=(140, 160), size_range=(4.0, 40.0)),
+         "cocoval": dict(n_images=5000, persons_per_image=7.2, size_range=(8.0, 400.0), empty_fraction=0.45)}
+
+
+def child(engine: str, gt_path: str, dt_path: str, iou_type: str) -> None:
+    t = time.perf_counter()
+    if engine == "ours":
+        from flypose_data.evaluate import evaluate
+
+        stats = evaluate(gt_path, dt_path, iou_type).stats
+    else:
+        from pycocotools.coco import COCO
+        from pycocotools.cocoeval import COCOeval
+
+        with contextlib.redirect_stdout(io.StringIO()):
+            gt = COCO(gt_path)
+            ev = COCOeval(gt, gt.loadRes(dt_path), iou_type)
+            ev.evaluate()
+            ev.accumulate()
+            ev.summarize()
+        stats = [float(v) for v in ev.stats]
+    print(json.dumps({"seconds": time.perf_counter() - t, "stats": stats,
+                      "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scale", type=float, default=1.0, help="fraction of each case's images")
+    ap.add_argument("--cases", default="dense,cocoval")
+    ap.add_argument("--types", default="bbox,keypoints")
+    ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        child(*args.child)
+        return
+    from flypose_data.synthetic import detections, person_set
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for case in args.cases.split(","):
+            for iou_type in args.types.split(","):
+                spec = dict(CASES[case])
+                spec["n_images"] = max(1, int(spec["n_images"] * args.scale))
+                kp = iou_type == "keypoints"
+                gt = person_set(seed=1, keypoints=kp, **spec)
+                dets = detections(gt, seed=1, keypoints=kp)
+                gt_path, dt_path = Path(tmp) / "gt.json", Path(tmp) / "dt.json"
+                gt_path.write_text(json.dumps(gt))
+                dt_path.write_text(json.dumps(dets))
+                runs = {}
+                for engine in ("ours", "pycocotools"):
+                    out = subprocess.run([sys.executable, __file__, "--child", engine, str(gt_path), str(dt_path), iou_type],
+                                         check=True, capture_output=True, text=True).stdout
+                    runs[engine] = json.loads(out.strip().splitlines()[-1])
+                o, r = runs["ours"], runs["pycocotools"]
+                diff = max(abs(a - b) for a, b in zip(o["stats"], r["stats"]))
+                print(f"{case:<8} {iou_type:<9} {len(gt['images']):>5} images {len(gt['annotations']):>7} persons "
+                      f"{len(dets):>7} dets | flypose-data {o['seconds']:7.2f} s {o['rss_mb']:6.0f} MiB | "
+                      f"pycocotools {r['seconds']:7.2f} s {r['rss_mb']:6.0f} MiB | "
+                      f"{r['seconds'] / o['seconds']:5.1f}x faster | max |stat diff| {diff:.1e}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

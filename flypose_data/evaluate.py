@@ -1,0 +1,479 @@
+"""COCO box and keypoint evaluation, number for number what pycocotools gives, on a fast engine.
+
+The engine is faster-coco-eval (C++ evaluate/accumulate, pycocotools-exact; the parity suite in
+tests/test_evaluate.py checks every default stat against pycocotools to 1e-12). On top of the
+engine's precision/recall arrays this module adds what aerial sets need: a max-dets cap taken
+from the ground truth, TinyPerson area ranges, custom OKS sigmas, per-size, per-keypoint and
+per-source breakdowns, and PR curves.
+
+Quirks of the reference reproduced on purpose (each is tested):
+
+1. ``ignore`` comes only from ``iscrowd`` (a GT ``ignore`` key is overwritten, cocoapi#466);
+   for keypoints a GT with ``num_keypoints == 0`` is ignored too.
+2. Crowd GT is matched by intersection over the *detection* area and may absorb many detections;
+   detections matched to ignored GT count as neither TP nor FP.
+3. Detections are sorted per image by score with a stable sort, so ties keep input order; only
+   the top ``maxDets[-1]`` per image are evaluated.
+4. The area of a detection is ``w*h`` of its box; a keypoint result without ``bbox`` gets the box
+   of its keypoints' extent. The *first* result decides: if it has ``bbox``, every result is
+   treated as a box result (pycocotools' loadRes does the same).
+5. Precision is interpolated at 101 recall points; an empty cell is -1 and means skip -1.
+6. pycocotools' ``summarize`` reads AP at ``maxDets=100`` (boxes) and everything at
+   ``maxDets=20`` (keypoints) whatever ``params.maxDets`` holds, so it prints -1 for other caps.
+   Here the summary reads the *last* cap instead: identical for the default caps, real values
+   for others; ``reference_stats`` then holds what pycocotools would print.
+7. Area-range stats are looked up by the labels ``small``, ``medium``, ``large``; extra ranges
+   (TinyPerson's) are evaluated alongside and reported in ``per_size``.
+8. pycocotools raises on an empty results list; here the stats are zeros (GT present) and a
+   warning says so.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .coco import load_coco
+from .errors import FlyposeError
+from .io import read_json, read_yaml
+from .keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
+
+COCO_AREA_RANGES: dict[str, tuple[float, float]] = {
+    "all": (0.0, 1e10), "small": (0.0, 32.0 ** 2), "medium": (32.0 ** 2, 96.0 ** 2), "large": (96.0 ** 2, 1e10),
+}
+# TinyPerson's absolute-size ranges (sqrt(w*h) in px), as areas for the COCO machinery.
+TINY_AREA_RANGES: dict[str, tuple[float, float]] = {
+    "tiny": (2.0 ** 2, 20.0 ** 2), "tiny1": (2.0 ** 2, 8.0 ** 2), "tiny2": (8.0 ** 2, 12.0 ** 2),
+    "tiny3": (12.0 ** 2, 20.0 ** 2), "tiny_small": (20.0 ** 2, 32.0 ** 2),
+}
+
+BBOX_NAMES = ("AP", "AP50", "AP75", "AP_small", "AP_medium", "AP_large",
+              "AR_{0}", "AR_{1}", "AR_{2}", "AR_small", "AR_medium", "AR_large")
+KPT_NAMES = ("AP", "AP50", "AP75", "AP_medium", "AP_large", "AR", "AR50", "AR75", "AR_medium", "AR_large")
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class EvalResult:
+    iou_type: str
+    stats: list[float]                      # pycocotools order: 12 (bbox) or 10 (keypoints)
+    named: dict[str, float]
+    max_dets: list[int]
+    area_ranges: dict[str, tuple[float, float]]
+    images: int
+    per_size: dict[str, dict[str, float]] = field(default_factory=dict)
+    per_keypoint: dict[str, Any] | None = None
+    by_source: dict[str, dict[str, Any]] = field(default_factory=dict)
+    reference_stats: list[float] | None = None  # what pycocotools' summarize prints, when it differs
+    warnings: list[str] = field(default_factory=list)
+    precision: np.ndarray | None = None     # [T, R, A, M] for the person category
+    iou_thresholds: np.ndarray | None = None
+    recall_thresholds: np.ndarray | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {
+            "iou_type": self.iou_type, "stats": self.stats, "named": self.named,
+            "max_dets": self.max_dets, "images": self.images,
+            "area_ranges": {k: list(v) for k, v in self.area_ranges.items()},
+            "per_size": self.per_size, "warnings": self.warnings,
+        }
+        if self.reference_stats is not None:
+            out["reference_stats"] = self.reference_stats
+        if self.per_keypoint is not None:
+            out["per_keypoint"] = self.per_keypoint
+        if self.by_source:
+            out["by_source"] = self.by_source
+        return out
+
+
+# ---------------------------------------------------------------- input checks
+
+
+def _load(obj: Any, what: str) -> Any:
+    if isinstance(obj, (str, Path)):
+        return load_coco(obj) if what == "gt" else read_json(obj)
+    return obj
+
+
+def prepare_gt(gt: dict, source: str = "ground truth") -> tuple[dict, list[str]]:
+    """A copy of `gt` that COCOeval accepts: `area` and `iscrowd` filled in where missing."""
+    warnings = []
+    anns = []
+    missing_area = missing_crowd = 0
+    for a in gt.get("annotations", []):
+        a = dict(a)
+        if "area" not in a:
+            a["area"] = float(a["bbox"][2] * a["bbox"][3])
+            missing_area += 1
+        if "iscrowd" not in a:
+            a["iscrowd"] = 0
+            missing_crowd += 1
+        anns.append(a)
+    if missing_area:
+        warnings.append(f"{source}: {missing_area} annotation(s) had no 'area'; used w*h of the box")
+    if missing_crowd:
+        warnings.append(f"{source}: {missing_crowd} annotation(s) had no 'iscrowd'; used 0")
+    cats = gt.get("categories") or [{"id": 1, "name": "person"}]
+    return {**gt, "annotations": anns, "categories": cats}, warnings
+
+
+def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, source: str = "results") -> list[dict]:
+    """Validate a COCO results list; errors name the result index and what is wrong."""
+    if isinstance(results, dict) and "images" in results:
+        raise FlyposeError(f"{source}: this is a COCO dataset, not a results list; results are a json "
+                           "array of {image_id, category_id, bbox|keypoints, score}")
+    if not isinstance(results, list):
+        raise FlyposeError(f"{source}: expected a COCO results list (a json array of detections)")
+    image_ids = {im["id"] for im in gt["images"]}
+    cat_ids = {c["id"] for c in gt["categories"]}
+    out = []
+    for i, r in enumerate(results):
+        where = f"{source}[{i}]"
+        if not isinstance(r, dict):
+            raise FlyposeError(f"{where}: a detection must be an object")
+        if r.get("image_id") not in image_ids:
+            raise FlyposeError(f"{where}: image_id {r.get('image_id')!r} is not in the ground truth; "
+                               "results must use the ground truth's image ids")
+        if r.get("category_id", 1) not in cat_ids:
+            raise FlyposeError(f"{where}: category_id {r.get('category_id')!r} is not in the ground truth")
+        score = r.get("score")
+        if not isinstance(score, (int, float)) or isinstance(score, bool) or not math.isfinite(score) or score < 0:
+            raise FlyposeError(f"{where}: score must be a finite number >= 0, got {score!r}")
+        if "bbox" in r:
+            b = r["bbox"]
+            if (not isinstance(b, list) or len(b) != 4
+                    or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in b)):
+                raise FlyposeError(f"{where}: bbox must be 4 finite numbers [x, y, w, h], got {b!r}")
+            if b[2] < 0 or b[3] < 0:
+                raise FlyposeError(f"{where}: bbox {b!r} has a negative width or height")
+        elif iou_type == "bbox":
+            raise FlyposeError(f"{where}: a box result needs 'bbox'")
+        if iou_type == "keypoints":
+            k = r.get("keypoints")
+            if not isinstance(k, list) or len(k) != 3 * n_keypoints:
+                got = len(k) if isinstance(k, list) else k
+                raise FlyposeError(f"{where}: keypoints must be {3 * n_keypoints} numbers "
+                                   f"({n_keypoints} x [x, y, score]), got {got}")
+            if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in k):
+                raise FlyposeError(f"{where}: keypoints hold a non-finite value")
+        out.append({**r, "category_id": r.get("category_id", 1)})
+    return out
+
+
+def parse_max_dets(value: str | Sequence[int] | None, gt: dict, iou_type: str) -> list[int]:
+    """'1,10,100' or 'auto' (the cap covers the most persons in one image) or None (defaults)."""
+    default = [1, 10, 100] if iou_type == "bbox" else [20]
+    if value is None:
+        return default
+    if isinstance(value, str) and value.strip() == "auto":
+        per_image: dict[int, int] = {}
+        for a in gt["annotations"]:
+            per_image[a["image_id"]] = per_image.get(a["image_id"], 0) + 1
+        most = max(per_image.values(), default=0)
+        return [*default[:-1], max(default[-1], most)]
+    if isinstance(value, str):
+        try:
+            caps = [int(v) for v in value.split(",") if v.strip()]
+        except ValueError:
+            raise FlyposeError(f"--max-dets {value!r}: expected comma-separated integers or 'auto'") from None
+    else:
+        caps = [int(v) for v in value]
+    if not caps or any(c < 1 for c in caps):
+        raise FlyposeError(f"--max-dets {value!r}: caps must be positive integers")
+    if iou_type == "bbox" and len(caps) != 3:
+        raise FlyposeError(f"--max-dets {value!r}: box evaluation takes three caps (AR is reported at each)")
+    return sorted(caps)
+
+
+def parse_area_ranges(value: str | dict | None) -> dict[str, tuple[float, float]]:
+    """'coco' (default), 'tiny' (COCO plus TinyPerson's), or a YAML/JSON file {label: [min, max]} in px^2."""
+    ranges = dict(COCO_AREA_RANGES)
+    if value in (None, "coco"):
+        return ranges
+    if value == "tiny":
+        return {**ranges, **TINY_AREA_RANGES}
+    data = value if isinstance(value, dict) else read_yaml(value)
+    if not isinstance(data, dict):
+        raise FlyposeError(f"{value}: area ranges must be a mapping label: [min_area, max_area] (px^2)")
+    for label, rng in data.items():
+        if (not isinstance(rng, list) or len(rng) != 2
+                or not all(isinstance(v, (int, float)) or v in ("inf", None) for v in rng)):
+            raise FlyposeError(f"{value}: range {label!r} must be [min_area, max_area] in px^2")
+        lo, hi = (1e10 if v in ("inf", None) else float(v) for v in rng)
+        if lo < 0 or hi <= lo:
+            raise FlyposeError(f"{value}: range {label!r} must have 0 <= min < max")
+        ranges[str(label)] = (lo, hi)
+    return ranges
+
+
+def parse_sigmas(value: str | Sequence[float] | None, n_keypoints: int) -> list[float]:
+    """OKS sigmas: the COCO-17 values, a list, or a file holding a list or {keypoint name: sigma}."""
+    if value is None:
+        sigmas: Any = list(OKS_SIGMAS)
+    elif isinstance(value, (str, Path)):
+        sigmas = read_yaml(value)
+        if isinstance(sigmas, dict):
+            missing = [n for n in KEYPOINT_NAMES if n not in sigmas]
+            if missing:
+                raise FlyposeError(f"{value}: no sigma for {', '.join(missing)}")
+            sigmas = [sigmas[n] for n in KEYPOINT_NAMES]
+    else:
+        sigmas = list(value)
+    if not isinstance(sigmas, list) or len(sigmas) != n_keypoints:
+        got = len(sigmas) if isinstance(sigmas, list) else type(sigmas).__name__
+        raise FlyposeError(f"{value}: {n_keypoints} OKS sigmas needed (one per keypoint), got {got}")
+    if not all(isinstance(s, (int, float)) and s > 0 for s in sigmas):
+        raise FlyposeError(f"{value}: every sigma must be a positive number")
+    return [float(s) for s in sigmas]
+
+
+# ---------------------------------------------------------------- the engine
+
+
+def _engine(gt: dict, results: list[dict], iou_type: str, max_dets: list[int],
+            area_ranges: dict[str, tuple[float, float]], sigmas: list[float] | None,
+            image_ids: list[int] | None = None):
+    from faster_coco_eval import COCO, COCOeval_faster
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco_gt = COCO(copy.deepcopy(gt))
+        coco_dt = coco_gt.loadRes(copy.deepcopy(results))
+        ev = COCOeval_faster(coco_gt, coco_dt, iou_type, kpt_oks_sigmas=sigmas,
+                             extra_calc=iou_type == "keypoints", print_function=lambda *a: None)
+        ev.params.maxDets = list(max_dets)
+        ev.params.areaRng = [list(v) for v in area_ranges.values()]
+        ev.params.areaRngLbl = list(area_ranges)
+        if image_ids is not None:
+            ev.params.imgIds = sorted(image_ids)
+        ev.evaluate()
+        ev.accumulate()
+    return ev
+
+
+def _mean_valid(s: np.ndarray) -> float:
+    valid = s[s > -1]
+    return float(np.mean(valid)) if valid.size else -1.0
+
+
+def _summary(precision: np.ndarray, recall: np.ndarray, iou_thrs: np.ndarray, labels: list[str],
+             max_dets: list[int], ap: bool, iou: float | None, area: str, cap: int) -> float:
+    """pycocotools' _summarize on arrays [T,R,K,A,M] / [T,K,A,M]: -1 when the cap or label is absent."""
+    if area not in labels or cap not in max_dets:
+        return -1.0
+    a, m = labels.index(area), max_dets.index(cap)
+    s = precision if ap else recall
+    if iou is not None:
+        s = s[np.where(np.isclose(iou_thrs, iou))[0]]
+    s = s[:, :, :, a, m] if ap else s[:, :, a, m]
+    return _mean_valid(s)
+
+
+def summarize(precision: np.ndarray, recall: np.ndarray, iou_thrs: np.ndarray, labels: list[str],
+              max_dets: list[int], iou_type: str, reference: bool = False) -> list[float]:
+    """The 12 box / 10 keypoint stats. `reference=True` reproduces pycocotools' fixed caps (quirk 6)."""
+    def s(ap, iou=None, area="all", cap=None):
+        return _summary(precision, recall, iou_thrs, labels, max_dets, ap, iou, area, cap)
+
+    if iou_type == "bbox":
+        last = max_dets[-1]
+        first_ap_cap = 100 if reference else last
+        mid = max_dets[2] if len(max_dets) > 2 else last
+        return [s(1, cap=first_ap_cap), s(1, .5, cap=mid), s(1, .75, cap=mid), s(1, area="small", cap=mid),
+                s(1, area="medium", cap=mid), s(1, area="large", cap=mid), s(0, cap=max_dets[0]),
+                s(0, cap=max_dets[1] if len(max_dets) > 1 else last), s(0, cap=mid),
+                s(0, area="small", cap=mid), s(0, area="medium", cap=mid), s(0, area="large", cap=mid)]
+    cap = 20 if reference else max_dets[-1]
+    return [s(1, cap=cap), s(1, .5, cap=cap), s(1, .75, cap=cap), s(1, area="medium", cap=cap),
+            s(1, area="large", cap=cap), s(0, cap=cap), s(0, .5, cap=cap), s(0, .75, cap=cap),
+            s(0, area="medium", cap=cap), s(0, area="large", cap=cap)]
+
+
+def stat_names(iou_type: str, max_dets: list[int]) -> list[str]:
+    if iou_type == "bbox":
+        return [n.format(*max_dets) for n in BBOX_NAMES]
+    return list(KPT_NAMES)
+
+
+def _per_keypoint(ev, gt_by_id: dict[int, dict], dt_by_id: dict[int, dict], sigmas: list[float]) -> dict:
+    """Mean OKS term per keypoint over pairs matched at OKS 0.5 (area all, last cap), GT v > 0."""
+    k = len(sigmas)
+    var = (2 * np.asarray(sigmas)) ** 2
+    sums, counts = np.zeros(k), np.zeros(k, int)
+    pairs = 0
+    for key in ev.eval.get("matched", {}):
+        dt_id, gt_id = (int(v) for v in key.split("_", 1))
+        g, d = gt_by_id[gt_id], dt_by_id[dt_id]
+        if g.get("iscrowd", 0) or g.get("num_keypoints", 0) == 0:
+            continue  # matched to an ignored GT (quirk 1): not a real pair
+        pairs += 1
+        gk = np.asarray(g["keypoints"], float).reshape(k, 3)
+        dk = np.asarray(d["keypoints"], float).reshape(k, 3)
+        vis = gk[:, 2] > 0
+        e = ((dk[:, 0] - gk[:, 0]) ** 2 + (dk[:, 1] - gk[:, 1]) ** 2) / var / (g["area"] + np.spacing(1)) / 2
+        sums[vis] += np.exp(-e[vis])
+        counts[vis] += 1
+    names = list(KEYPOINT_NAMES) if k == len(KEYPOINT_NAMES) else [f"kp{i}" for i in range(k)]
+    per = {names[i]: {"mean_oks": float(sums[i] / counts[i]) if counts[i] else None, "count": int(counts[i])}
+           for i in range(k)}
+
+    def group(idx):
+        idx = [i for i in idx if i < k]
+        n = int(counts[idx].sum())
+        return {"mean_oks": float(sums[idx].sum() / n) if n else None, "count": n}
+
+    return {"matched_pairs": pairs, "keypoints": per, "face": group(FACE_KEYPOINTS), "body": group(BODY_KEYPOINTS),
+            "rule": "exp(-d^2 / (2 * area * (2*sigma)^2)) per labelled GT keypoint, pairs matched at OKS 0.5"}
+
+
+def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bbox", *,
+             max_dets: str | Sequence[int] | None = None, area_ranges: str | dict | None = None,
+             sigmas: str | Sequence[float] | None = None, by: str | None = None) -> EvalResult:
+    """Evaluate `results` against `gt` as pycocotools does (see the module notes for the extras)."""
+    if iou_type not in ("bbox", "keypoints"):
+        raise FlyposeError(f"--type {iou_type!r}: choose bbox or keypoints")
+    gt_src = str(gt) if isinstance(gt, (str, Path)) else "ground truth"
+    res_src = str(results) if isinstance(results, (str, Path)) else "results"
+    gt_data, warnings = prepare_gt(_load(gt, "gt"), gt_src)
+    n_kpts = len(gt_data["categories"][0].get("keypoints") or KEYPOINT_NAMES)
+    dets = check_results(_load(results, "results"), gt_data, iou_type, n_kpts, res_src)
+    caps = parse_max_dets(max_dets, gt_data, iou_type)
+    ranges = parse_area_ranges(area_ranges)
+    kpt_sigmas = parse_sigmas(sigmas, n_kpts) if iou_type == "keypoints" else None
+    if not gt_data["images"]:
+        raise FlyposeError(f"{gt_src}: the ground truth has no images")
+
+    result = _evaluate_once(gt_data, dets, iou_type, caps, ranges, kpt_sigmas, None, warnings)
+    if by:
+        groups: dict[str, list[int]] = {}
+        for im in gt_data["images"]:
+            groups.setdefault(str(im.get("attributes", {}).get(by, "?")), []).append(im["id"])
+        for key in sorted(groups):
+            sub = _evaluate_once(gt_data, dets, iou_type, caps, ranges, kpt_sigmas, groups[key], [])
+            result.by_source[key] = {"images": len(groups[key]), "stats": sub.stats, "named": sub.named,
+                                     "per_size": sub.per_size}
+    return result
+
+
+def _evaluate_once(gt: dict, dets: list[dict], iou_type: str, caps: list[int],
+                   ranges: dict[str, tuple[float, float]], sigmas: list[float] | None,
+                   image_ids: list[int] | None, warnings: list[str]) -> EvalResult:
+    labels = list(ranges)
+    images = len(image_ids) if image_ids is not None else len(gt["images"])
+    ids = set(image_ids) if image_ids is not None else None
+    sub_dets = dets if ids is None else [d for d in dets if d["image_id"] in ids]
+    if not sub_dets:
+        if ids is None:
+            warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)")
+        return _empty_result(gt, iou_type, caps, ranges, ids, images, warnings)
+    ev = _engine(gt, sub_dets, iou_type, caps, ranges, sigmas, image_ids)
+    precision, recall = np.asarray(ev.eval["precision"]), np.asarray(ev.eval["recall"])
+    iou_thrs = np.asarray(ev.params.iouThrs)
+    stats = summarize(precision, recall, iou_thrs, labels, caps, iou_type)
+    reference = summarize(precision, recall, iou_thrs, labels, caps, iou_type, reference=True)
+    last = caps[-1]
+    per_size = {lbl: {"AP": _summary(precision, recall, iou_thrs, labels, caps, True, None, lbl, last),
+                      "AP50": _summary(precision, recall, iou_thrs, labels, caps, True, .5, lbl, last),
+                      "AR": _summary(precision, recall, iou_thrs, labels, caps, False, None, lbl, last)}
+                for lbl in labels}
+    result = EvalResult(iou_type=iou_type, stats=stats, named=dict(zip(stat_names(iou_type, caps), stats)),
+                        max_dets=caps, area_ranges=ranges, images=images, per_size=per_size,
+                        reference_stats=reference if reference != stats else None, warnings=warnings,
+                        precision=precision[:, :, 0, :, :], iou_thresholds=iou_thrs,
+                        recall_thresholds=np.asarray(ev.params.recThrs))
+    if iou_type == "keypoints":
+        result.per_keypoint = _per_keypoint(ev, ev.cocoGt.anns, ev.cocoDt.anns, sigmas)
+    return result
+
+
+def _empty_result(gt: dict, iou_type: str, caps: list[int], ranges: dict[str, tuple[float, float]],
+                  ids: set[int] | None, images: int, warnings: list[str]) -> EvalResult:
+    """No detections: 0 where there is ground truth to find, -1 (pycocotools' 'no data') elsewhere."""
+    areas = [a["area"] for a in gt["annotations"]
+             if not a.get("iscrowd", 0) and (ids is None or a["image_id"] in ids)
+             and (iou_type == "bbox" or a.get("num_keypoints", 0) > 0)]
+
+    def value(label: str) -> float:
+        lo, hi = ranges[label]
+        return 0.0 if any(lo <= x <= hi for x in areas) else -1.0
+
+    if iou_type == "bbox":
+        labels = ["all"] * 3 + ["small", "medium", "large"] + ["all"] * 3 + ["small", "medium", "large"]
+    else:
+        labels = ["all"] * 3 + ["medium", "large"] + ["all"] * 3 + ["medium", "large"]
+    stats = [value(lbl) for lbl in labels]
+    per_size = {lbl: {"AP": value(lbl), "AP50": value(lbl), "AR": value(lbl)} for lbl in ranges}
+    return EvalResult(iou_type=iou_type, stats=stats, named=dict(zip(stat_names(iou_type, caps), stats)),
+                      max_dets=caps, area_ranges=ranges, images=images, warnings=warnings, per_size=per_size)
+
+
+# ---------------------------------------------------------------- presentation
+
+
+def format_summary(result: EvalResult) -> str:
+    lines = [f"{result.iou_type} evaluation on {result.images} images, maxDets {result.max_dets}"]
+    for name, value in result.named.items():
+        lines.append(f"  {name:<12} {value:7.4f}")
+    if result.reference_stats is not None:
+        lines.append("  (pycocotools' summarize would print: "
+                     + ", ".join(f"{v:.4f}" for v in result.reference_stats) + ")")
+    extra = [lbl for lbl in result.per_size if lbl not in ("all", "small", "medium", "large")]
+    if extra:
+        lines.append("  per size (AP / AP50 / AR):")
+        for lbl in extra:
+            p = result.per_size[lbl]
+            lines.append(f"    {lbl:<12} {p['AP']:7.4f} {p['AP50']:7.4f} {p['AR']:7.4f}")
+    if result.per_keypoint:
+        pk = result.per_keypoint
+        lines.append(f"  per keypoint mean OKS over {pk['matched_pairs']} matched pairs:")
+        for name, v in pk["keypoints"].items():
+            val = "   -   " if v["mean_oks"] is None else f"{v['mean_oks']:7.4f}"
+            lines.append(f"    {name:<15} {val}  (n={v['count']})")
+        for g in ("face", "body"):
+            v = pk[g]
+            lines.append(f"    {g.upper():<15} {'   -   ' if v['mean_oks'] is None else format(v['mean_oks'], '7.4f')}")
+    for key, sub in result.by_source.items():
+        lines.append(f"  [{key}] {sub['images']} images: AP {sub['stats'][0]:.4f}  AP50 {sub['stats'][1]:.4f}")
+    for w in result.warnings:
+        lines.append(f"  warning: {w}")
+    return "\n".join(lines)
+
+
+def plot_pr(result: EvalResult, path: str | Path, title: str | None = None) -> Path:
+    """Precision-recall curves (area all, last cap) at IoU/OKS 0.5, 0.75 and the 0.5:0.95 mean, as PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .io import atomic_write_bytes
+
+    if result.precision is None:
+        raise FlyposeError("no precision-recall data to plot (the results list was empty)")
+    p = result.precision[:, :, 0, -1]  # [T, R]: area 'all' (first label), last cap
+    r = result.recall_thresholds
+    fig, ax = plt.subplots(figsize=(5, 4), dpi=100)
+    for t, label in ((0.5, "0.50"), (0.75, "0.75")):
+        i = int(np.where(np.isclose(result.iou_thresholds, t))[0][0])
+        ax.plot(r, np.where(p[i] > -1, p[i], np.nan), label=f"{'IoU' if result.iou_type == 'bbox' else 'OKS'} {label}")
+    mean = np.where((p > -1).all(0), p.mean(0), np.nan)
+    ax.plot(r, mean, label="mean 0.50:0.95", linestyle="--")
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title or f"{result.iou_type} PR (AP {result.stats[0]:.3f})")
+    ax.legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
