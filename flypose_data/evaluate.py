@@ -1,7 +1,9 @@
 """COCO box and keypoint evaluation, number for number what pycocotools gives, on a fast engine.
 
-The engine is faster-coco-eval (C++ evaluate/accumulate, pycocotools-exact; the parity suite in
-tests/test_evaluate.py checks every default stat against pycocotools to 1e-12). On top of the
+The engine is hotcoco (Rust evaluate/accumulate, pycocotools-exact; the parity suite in
+tests/test_evaluate.py checks every default stat against pycocotools to 1e-12). It was chosen over
+faster-coco-eval, which is exact too, because on the dense benchmark scene it took a quarter of
+the time and under half the memory (benchmarks/eval.py). On top of the
 engine's precision/recall arrays this module adds what aerial sets need: a max-dets cap taken
 from the ground truth, TinyPerson area ranges, custom OKS sigmas, per-size, per-keypoint and
 per-source breakdowns, and PR curves.
@@ -31,7 +33,6 @@ Quirks of the reference reproduced on purpose (each is tested):
 from __future__ import annotations
 
 import contextlib
-import copy
 import io
 import logging
 import math
@@ -43,7 +44,7 @@ import numpy as np
 
 from .coco import load_coco
 from .errors import FlyposeError
-from .io import read_json, read_yaml
+from .io import gc_paused, read_json, read_yaml
 from .keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
 
 COCO_AREA_RANGES: dict[str, tuple[float, float]] = {
@@ -239,24 +240,49 @@ def parse_sigmas(value: str | Sequence[float] | None, n_keypoints: int) -> list[
 # ---------------------------------------------------------------- the engine
 
 
+@dataclass
+class EngineRun:
+    """What the engine hands back: pycocotools' accumulate() arrays and the matches at IoU/OKS 0.5."""
+
+    precision: np.ndarray        # [T, R, K, A, M]
+    recall: np.ndarray           # [T, K, A, M]
+    iou_thresholds: np.ndarray
+    recall_thresholds: np.ndarray
+    matches: dict[int, int]      # detection index (0-based, input order) -> GT annotation id
+
+
 def _engine(gt: dict, results: list[dict], iou_type: str, max_dets: list[int],
             area_ranges: dict[str, tuple[float, float]], sigmas: list[float] | None,
-            image_ids: list[int] | None = None):
-    from faster_coco_eval import COCO, COCOeval_faster
+            image_ids: list[int] | None = None) -> EngineRun:
+    """hotcoco's COCOeval (Rust, pycocotools-exact: see the parity suite) with our parameters."""
+    from hotcoco import COCO, COCOeval
 
     with contextlib.redirect_stdout(io.StringIO()):
-        coco_gt = COCO(copy.deepcopy(gt))
-        coco_dt = coco_gt.loadRes(copy.deepcopy(results))
-        ev = COCOeval_faster(coco_gt, coco_dt, iou_type, kpt_oks_sigmas=sigmas,
-                             extra_calc=iou_type == "keypoints", print_function=lambda *a: None)
-        ev.params.maxDets = list(max_dets)
-        ev.params.areaRng = [list(v) for v in area_ranges.values()]
-        ev.params.areaRngLbl = list(area_ranges)
+        coco_gt = COCO(gt)
+        coco_dt = coco_gt.loadRes(results)
+        ev = COCOeval(coco_gt, coco_dt, iou_type)
+        params = ev.params
+        params.maxDets = list(max_dets)
+        params.areaRng = [list(v) for v in area_ranges.values()]
+        params.areaRngLbl = list(area_ranges)
+        if sigmas is not None:
+            params.kpt_oks_sigmas = list(sigmas)
         if image_ids is not None:
-            ev.params.imgIds = sorted(image_ids)
+            params.imgIds = sorted(image_ids)
+        ev.params = params
         ev.evaluate()
         ev.accumulate()
-    return ev
+    matches: dict[int, int] = {}
+    if iou_type == "keypoints":
+        all_rng = list(area_ranges["all"])
+        for e in ev.eval_imgs:
+            if not e or list(e["aRng"]) != all_rng or e["maxDet"] != max_dets[-1]:
+                continue
+            for dt_id, gt_id in zip(e["dtIds"], np.asarray(e["dtMatches"])[0]):
+                if gt_id > 0:
+                    matches[int(dt_id) - 1] = int(gt_id)  # loadRes numbers results 1..N in input order
+    return EngineRun(np.asarray(ev.eval["precision"]), np.asarray(ev.eval["recall"]),
+                     np.asarray(ev.params.iouThrs), np.asarray(ev.params.recThrs), matches)
 
 
 def _mean_valid(s: np.ndarray) -> float:
@@ -303,15 +329,15 @@ def stat_names(iou_type: str, max_dets: list[int]) -> list[str]:
     return list(KPT_NAMES)
 
 
-def _per_keypoint(ev, gt_by_id: dict[int, dict], dt_by_id: dict[int, dict], sigmas: list[float]) -> dict:
+def _per_keypoint(matches: dict[int, int], gt_by_id: dict[int, dict], dets: list[dict],
+                  sigmas: list[float]) -> dict:
     """Mean OKS term per keypoint over pairs matched at OKS 0.5 (area all, last cap), GT v > 0."""
     k = len(sigmas)
     var = (2 * np.asarray(sigmas)) ** 2
     sums, counts = np.zeros(k), np.zeros(k, int)
     pairs = 0
-    for key in ev.eval.get("matched", {}):
-        dt_id, gt_id = (int(v) for v in key.split("_", 1))
-        g, d = gt_by_id[gt_id], dt_by_id[dt_id]
+    for dt_index, gt_id in sorted(matches.items()):
+        g, d = gt_by_id[gt_id], dets[dt_index]
         if g.get("iscrowd", 0) or g.get("num_keypoints", 0) == 0:
             continue  # matched to an ignored GT (quirk 1): not a real pair
         pairs += 1
@@ -334,6 +360,7 @@ def _per_keypoint(ev, gt_by_id: dict[int, dict], dt_by_id: dict[int, dict], sigm
             "rule": "exp(-d^2 / (2 * area * (2*sigma)^2)) per labelled GT keypoint, pairs matched at OKS 0.5"}
 
 
+@gc_paused()
 def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bbox", *,
              max_dets: str | Sequence[int] | None = None, area_ranges: str | dict | None = None,
              sigmas: str | Sequence[float] | None = None, by: str | None = None) -> EvalResult:
@@ -374,9 +401,8 @@ def _evaluate_once(gt: dict, dets: list[dict], iou_type: str, caps: list[int],
         if ids is None:
             warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)")
         return _empty_result(gt, iou_type, caps, ranges, ids, images, warnings)
-    ev = _engine(gt, sub_dets, iou_type, caps, ranges, sigmas, image_ids)
-    precision, recall = np.asarray(ev.eval["precision"]), np.asarray(ev.eval["recall"])
-    iou_thrs = np.asarray(ev.params.iouThrs)
+    run = _engine(gt, sub_dets, iou_type, caps, ranges, sigmas, image_ids)
+    precision, recall, iou_thrs = run.precision, run.recall, run.iou_thresholds
     stats = summarize(precision, recall, iou_thrs, labels, caps, iou_type)
     reference = summarize(precision, recall, iou_thrs, labels, caps, iou_type, reference=True)
     last = caps[-1]
@@ -388,9 +414,10 @@ def _evaluate_once(gt: dict, dets: list[dict], iou_type: str, caps: list[int],
                         max_dets=caps, area_ranges=ranges, images=images, per_size=per_size,
                         reference_stats=reference if reference != stats else None, warnings=warnings,
                         precision=precision[:, :, 0, :, :], iou_thresholds=iou_thrs,
-                        recall_thresholds=np.asarray(ev.params.recThrs))
+                        recall_thresholds=run.recall_thresholds)
     if iou_type == "keypoints":
-        result.per_keypoint = _per_keypoint(ev, ev.cocoGt.anns, ev.cocoDt.anns, sigmas)
+        gt_by_id = {a["id"]: a for a in gt["annotations"]}
+        result.per_keypoint = _per_keypoint(run.matches, gt_by_id, sub_dets, sigmas)
     return result
 
 

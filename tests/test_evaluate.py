@@ -245,3 +245,32 @@ def test_eval_table_weights_by_images(tmp_path):
     suite.write_text(yaml.safe_dump({"name": "demo", "sets": sets}))
     res = CliRunner().invoke(main, ["eval-table", str(suite)])
     assert res.exit_code == 2 and "results file 'missing.json' of set 'b' not found" in res.output
+
+
+def test_per_keypoint_pairs_are_pycocotools_matches():
+    gt = person_set(25, 6.0, seed=12, keypoints=True)
+    dets = detections(gt, seed=12, keypoints=True)
+    ours = evaluate(gt, dets, "keypoints").per_keypoint
+    ref = reference(gt, dets, "keypoints")
+    anns = {a["id"]: a for a in gt["annotations"]}
+    res = ref.cocoDt.anns
+    var = (2 * np.asarray(OKS_SIGMAS)) ** 2
+    sums, counts, pairs = np.zeros(17), np.zeros(17), 0
+    for e in ref.evalImgs:
+        if e is None or e["aRng"] != ref.params.areaRng[0] or e["maxDet"] != ref.params.maxDets[-1]:
+            continue
+        for dt_id, gt_id in zip(e["dtIds"], e["dtMatches"][0]):
+            g = anns.get(int(gt_id))
+            if g is None or g["iscrowd"] or g["num_keypoints"] == 0:
+                continue
+            pairs += 1
+            gk = np.asarray(g["keypoints"], float).reshape(17, 3)
+            dk = np.asarray(res[dt_id]["keypoints"], float).reshape(17, 3)
+            v = gk[:, 2] > 0
+            e_k = ((dk[:, 0] - gk[:, 0]) ** 2 + (dk[:, 1] - gk[:, 1]) ** 2) / var / (g["area"] + np.spacing(1)) / 2
+            sums[v] += np.exp(-e_k[v])
+            counts[v] += 1
+    assert ours["matched_pairs"] == pairs > 0
+    for i, name in enumerate(ours["keypoints"]):
+        assert ours["keypoints"][name]["count"] == counts[i]
+        assert ours["keypoints"][name]["mean_oks"] == pytest.approx(sums[i] / counts[i], abs=1e-12)
