@@ -36,10 +36,12 @@ BBOX_ID_FIELD = "bbox_ids"
 
 def keypoint_params() -> A.KeypointParams:
     """Keep every point (albumentations drops out-of-frame points by default)."""
-    return A.KeypointParams(format="xy", label_fields=[VISIBILITY_FIELD], remove_invisible=False)
+    return A.KeypointParams(format="xy", label_fields=[VISIBILITY_FIELD], remove_invisible=False,
+                            check_each_transform=False)
 
 
 def bbox_params() -> A.BboxParams:
+    """COCO boxes, clipped to the frame; boxes that leave it are removed (and counted)."""
     return A.BboxParams(format="coco", label_fields=[BBOX_ID_FIELD], min_visibility=0.0, clip=True)
 
 
@@ -301,10 +303,12 @@ class ThermalLook(ImageOnlyTransform):
 # ---------------------------------------------------------------- presets
 
 
-def aerial_detection(seed: int | None = None, max_size: int = 1280) -> A.Compose:
-    """Full-frame detector augmentation: flip, any-angle rotation, blur, IR look, downscale."""
+def aerial_detection(seed: int | None = None) -> A.Compose:
+    """Full-frame detector augmentation: flip, any-angle rotation, blur, IR look, downscale.
+
+    No resize: the training job sizes its inputs (RT-DETR resizes to its own input size).
+    """
     return A.Compose([
-        A.LongestMaxSize(max_size=max_size, p=1.0),
         HorizontalFlipKeypoints(p=0.5),
         AerialRotate(limit=180, p=0.3),
         A.MotionBlur(blur_limit=(3, 7), p=0.2),

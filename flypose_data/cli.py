@@ -216,5 +216,19 @@ def eval_table_cmd(suite, fmt):
     click.echo(format_markdown(table) if fmt == "markdown" else format_csv(table), nl=fmt == "markdown")
 
 
+@main.command("augment-preview")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--images-root", required=True, type=click.Path(path_type=Path), help="Folder the file_names are relative to.")
+@click.option("--preset", default="aerial_pose", show_default=True, help="aerial_pose, aerial_detection, or a YAML file.")
+@click.option("-n", "n", default=16, show_default=True, help="Samples (persons for pose presets, images otherwise).")
+@click.option("--seed", default=0, show_default=True)
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path), help="PNG grid to write.")
+def augment_preview_cmd(dataset, images_root, preset, n, seed, output):
+    """A before/after grid of an augmentation preset, with boxes and skeletons drawn."""
+    from .preview import write_preview
+
+    click.echo(f"wrote {write_preview(dataset, images_root, output, preset, n, seed)}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -169,8 +169,8 @@ def test_out_of_frame_points_become_invisible_and_are_counted():
 @pytest.mark.parametrize("seed", range(10))
 def test_presets_compose_and_are_reproducible(seed):
     img, anns = scene(seed)
-    a = apply_to_annotations(aerial_detection(seed=seed, max_size=320), img, anns)
-    b = apply_to_annotations(aerial_detection(seed=seed, max_size=320), img, anns)
+    a = apply_to_annotations(aerial_detection(seed=seed), img, anns)
+    b = apply_to_annotations(aerial_detection(seed=seed), img, anns)
     assert np.array_equal(a.image, b.image) and a.annotations == b.annotations
     check_invariants(anns, a.annotations, a.image.shape, tol=2.0, flip=flipped(a))
     p = apply_to_annotations(aerial_pose(seed=seed), img, anns[:1])
@@ -203,3 +203,34 @@ def test_preset_from_yaml(tmp_path):
     f.write_text("transforms:\n  - NoSuchThing: {}\n")
     with pytest.raises(FlyposeError, match="no transform named 'NoSuchThing'"):
         load_preset(f)
+
+
+def test_augment_preview_cli(tmp_path):
+    import json
+
+    import cv2
+    from click.testing import CliRunner
+
+    from flypose_data.cli import main
+
+    img, anns = scene(4)
+    cv2.imwrite(str(tmp_path / "a.png"), img)
+    for a in anns:
+        a.update(image_id=1, category_id=1, iscrowd=0)
+    coco = {"images": [{"id": 1, "file_name": "a.png", "width": 320, "height": 240}], "annotations": anns,
+            "categories": [{"id": 1, "name": "person"}]}
+    (tmp_path / "d.json").write_text(json.dumps(coco))
+    for preset, n_tiles in (("aerial_pose", 2 * len(anns)), ("aerial_detection", 2)):
+        out = tmp_path / f"{preset}.png"
+        res = CliRunner().invoke(main, ["augment-preview", str(tmp_path / "d.json"), "--images-root", str(tmp_path),
+                                        "--preset", preset, "-n", "16", "-o", str(out)])
+        assert res.exit_code == 0, res.output
+        grid = cv2.imread(str(out))
+        tile_w = 192 if preset == "aerial_pose" else 320
+        cols = min(n_tiles, 8 if preset == "aerial_pose" else 4)
+        assert grid.shape[1] == cols * tile_w + (cols + 1) * 4
+    coco["images"][0]["file_name"] = "../escape.png"
+    (tmp_path / "d.json").write_text(json.dumps(coco))
+    res = CliRunner().invoke(main, ["augment-preview", str(tmp_path / "d.json"), "--images-root", str(tmp_path),
+                                    "-o", str(tmp_path / "x.png")])
+    assert res.exit_code == 2 and "outside the images root" in res.output
