@@ -64,6 +64,7 @@ def grid(tiles: list[np.ndarray], columns: int, gap: int = 4) -> np.ndarray:
     if not tiles:
         raise ValueError("no tiles to lay out")
     th, tw = tiles[0].shape[:2]
+    columns = min(columns, len(tiles))
     rows = (len(tiles) + columns - 1) // columns
     out = np.full((rows * th + (rows + 1) * gap, columns * tw + (columns + 1) * gap, 3), 16, np.uint8)
     for n, t in enumerate(tiles):
