@@ -41,8 +41,15 @@ def child(engine: str, gt_path: str, dt_path: str, iou_type: str) -> None:
             ev.accumulate()
             ev.summarize()
         stats = [float(v) for v in ev.stats]
-    print(json.dumps({"seconds": time.perf_counter() - t, "stats": stats,
-                      "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+    print(json.dumps({"seconds": time.perf_counter() - t, "stats": stats, "rss_mb": peak_mb()}))
+
+
+def peak_mb() -> float:
+    """VmHWM: this process's own peak since exec (ru_maxrss would count the forking parent's pages)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def main() -> None:

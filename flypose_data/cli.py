@@ -230,5 +230,28 @@ def augment_preview_cmd(dataset, images_root, preset, n, seed, output):
     click.echo(f"wrote {write_preview(dataset, images_root, output, preset, n, seed)}")
 
 
+@main.command("validate")
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option("--images-root", type=click.Path(path_type=Path), help="Also check the image files.")
+@click.option("--margin", default=0.1, show_default=True, help="kpt.outside_box tolerance, as a fraction of the box.")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), help="Write every finding as JSON.")
+@click.option("--fix", "fix_path", type=click.Path(path_type=Path), help="Write a copy with the safe repairs applied.")
+@click.option("--examples", default=3, show_default=True, help="Examples shown per finding code.")
+def validate_cmd(file, images_root, margin, json_path, fix_path, examples):
+    """Lint a COCO person FILE (boxes or pose). Exit 0 clean, 1 errors found, 2 unusable input."""
+    from .io import write_json
+    from .validate import format_report, validate_file, write_fixed
+
+    report, data = validate_file(file, images_root=images_root, margin=margin)
+    click.echo(format_report(report, examples))
+    if json_path:
+        write_json(json_path, report.to_dict(), indent=True)
+        click.echo(f"json {json_path}")
+    if fix_path and data is not None:
+        changed = write_fixed(data, file, fix_path)
+        click.echo(f"fixed copy {fix_path}: " + (", ".join(f"{k} x{n}" for k, n in changed.items()) or "nothing to repair"))
+    sys.exit(report.exit_code)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

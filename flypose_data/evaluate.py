@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import itertools
 import logging
 import math
 from dataclasses import dataclass, field
@@ -127,6 +128,15 @@ def prepare_gt(gt: dict, source: str = "ground truth") -> tuple[dict, list[str]]
     return {**gt, "annotations": anns, "categories": cats}, warnings
 
 
+def _all_finite(values: list) -> bool:
+    """Numbers only, none NaN or infinite: their sum is finite exactly then (inf - inf is NaN),
+    and summing raises on anything that is not a number."""
+    try:
+        return math.isfinite(sum(values))
+    except TypeError:
+        return False
+
+
 def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, source: str = "results") -> list[dict]:
     """Validate a COCO results list; errors name the result index and what is wrong."""
     if isinstance(results, dict) and "images" in results:
@@ -151,8 +161,7 @@ def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, sourc
             raise FlyposeError(f"{where}: score must be a finite number >= 0, got {score!r}")
         if "bbox" in r:
             b = r["bbox"]
-            if (not isinstance(b, list) or len(b) != 4
-                    or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in b)):
+            if not isinstance(b, list) or len(b) != 4 or not _all_finite(b):
                 raise FlyposeError(f"{where}: bbox must be 4 finite numbers [x, y, w, h], got {b!r}")
             if b[2] < 0 or b[3] < 0:
                 raise FlyposeError(f"{where}: bbox {b!r} has a negative width or height")
@@ -164,8 +173,8 @@ def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, sourc
                 got = len(k) if isinstance(k, list) else k
                 raise FlyposeError(f"{where}: keypoints must be {3 * n_keypoints} numbers "
                                    f"({n_keypoints} x [x, y, score]), got {got}")
-            if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in k):
-                raise FlyposeError(f"{where}: keypoints hold a non-finite value")
+            if not _all_finite(k):
+                raise FlyposeError(f"{where}: keypoints hold a non-finite or non-numeric value")
         out.append({**r, "category_id": r.get("category_id", 1)})
     return out
 
@@ -329,24 +338,27 @@ def stat_names(iou_type: str, max_dets: list[int]) -> list[str]:
     return list(KPT_NAMES)
 
 
+def _keypoint_matrix(records: list[dict], k: int) -> np.ndarray:
+    return np.fromiter(itertools.chain.from_iterable(r["keypoints"] for r in records), np.float64,
+                       len(records) * 3 * k).reshape(len(records), k, 3)
+
+
 def _per_keypoint(matches: dict[int, int], gt_by_id: dict[int, dict], dets: list[dict],
                   sigmas: list[float]) -> dict:
     """Mean OKS term per keypoint over pairs matched at OKS 0.5 (area all, last cap), GT v > 0."""
     k = len(sigmas)
     var = (2 * np.asarray(sigmas)) ** 2
-    sums, counts = np.zeros(k), np.zeros(k, int)
-    pairs = 0
-    for dt_index, gt_id in sorted(matches.items()):
-        g, d = gt_by_id[gt_id], dets[dt_index]
-        if g.get("iscrowd", 0) or g.get("num_keypoints", 0) == 0:
-            continue  # matched to an ignored GT (quirk 1): not a real pair
-        pairs += 1
-        gk = np.asarray(g["keypoints"], float).reshape(k, 3)
-        dk = np.asarray(d["keypoints"], float).reshape(k, 3)
-        vis = gk[:, 2] > 0
-        e = ((dk[:, 0] - gk[:, 0]) ** 2 + (dk[:, 1] - gk[:, 1]) ** 2) / var / (g["area"] + np.spacing(1)) / 2
-        sums[vis] += np.exp(-e[vis])
-        counts[vis] += 1
+    # matched to an ignored GT (quirk 1) is not a real pair
+    pairs = [(d, g) for d, g in sorted(matches.items())
+             if not gt_by_id[g].get("iscrowd", 0) and gt_by_id[g].get("num_keypoints", 0) > 0]
+    gts = [gt_by_id[g] for _, g in pairs]
+    gk = _keypoint_matrix(gts, k)
+    dk = _keypoint_matrix([dets[d] for d, _ in pairs], k)
+    area = np.fromiter((g["area"] for g in gts), np.float64, len(gts))
+    vis = gk[:, :, 2] > 0
+    e = ((dk[:, :, 0] - gk[:, :, 0]) ** 2 + (dk[:, :, 1] - gk[:, :, 1]) ** 2) / var / (area[:, None] + np.spacing(1)) / 2
+    terms = np.where(vis, np.exp(-e), 0.0)
+    sums, counts = terms.sum(0), vis.sum(0)
     names = list(KEYPOINT_NAMES) if k == len(KEYPOINT_NAMES) else [f"kp{i}" for i in range(k)]
     per = {names[i]: {"mean_oks": float(sums[i] / counts[i]) if counts[i] else None, "count": int(counts[i])}
            for i in range(k)}
@@ -356,7 +368,7 @@ def _per_keypoint(matches: dict[int, int], gt_by_id: dict[int, dict], dets: list
         n = int(counts[idx].sum())
         return {"mean_oks": float(sums[idx].sum() / n) if n else None, "count": n}
 
-    return {"matched_pairs": pairs, "keypoints": per, "face": group(FACE_KEYPOINTS), "body": group(BODY_KEYPOINTS),
+    return {"matched_pairs": len(pairs), "keypoints": per, "face": group(FACE_KEYPOINTS), "body": group(BODY_KEYPOINTS),
             "rule": "exp(-d^2 / (2 * area * (2*sigma)^2)) per labelled GT keypoint, pairs matched at OKS 0.5"}
 
 
