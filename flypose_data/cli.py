@@ -253,5 +253,58 @@ def validate_cmd(file, images_root, margin, json_path, fix_path, examples):
     sys.exit(report.exit_code)
 
 
+@main.group("release")
+def release_group() -> None:
+    """Build, verify and diff FlyPose-104 releases."""
+
+
+@release_group.command("build")
+@click.argument("release_yaml", type=click.Path(path_type=Path))
+@click.option("--annotations", required=True, type=click.Path(path_type=Path), help="The hand annotations (COCO).")
+@click.option("--images", "images_dir", required=True, type=click.Path(path_type=Path), help="Folder of the images.")
+@click.option("-o", "--output", "dist", required=True, type=click.Path(path_type=Path), help="dist/ folder.")
+def release_build_cmd(release_yaml, annotations, images_dir, dist):
+    """Validate, normalise and package a release: folder, datasheet, Croissant, SHA256SUMS, zip."""
+    from .release import build_release
+
+    built = build_release(release_yaml, annotations, images_dir, dist)
+    s = built.stats
+    click.echo(f"{built.folder}: {s['images']} images, {s['persons']} persons, altitude "
+               f"{s['altitude_m']['min']:g}-{s['altitude_m']['max']:g} m "
+               f"({len(built.report.findings)} validation warning(s))")
+    click.echo(f"zip {built.zip_path}")
+
+
+@release_group.command("verify")
+@click.argument("path", type=click.Path(path_type=Path))
+def release_verify_cmd(path):
+    """Check a release folder or zip: checksums, schema, validator, Croissant."""
+    from .release import verify_release
+
+    v = verify_release(path)
+    for p in v.problems:
+        click.echo(f"  problem: {p}")
+    click.echo(f"{path}: {'OK' if v.ok else 'FAILED'} ({v.files} files checked)")
+    sys.exit(0 if v.ok else 1)
+
+
+@release_group.command("diff")
+@click.argument("old", type=click.Path(path_type=Path))
+@click.argument("new", type=click.Path(path_type=Path))
+@click.option("--json", "json_path", type=click.Path(path_type=Path), help="Write the full diff as JSON.")
+def release_diff_cmd(old, new, json_path):
+    """Images and annotations added, removed and changed between two releases."""
+    from .io import write_json
+    from .release import diff_releases
+
+    d = diff_releases(old, new)
+    for key, items in d.items():
+        click.echo(f"{key:<22} {len(items)}")
+        for item in items[:10]:
+            click.echo(f"    {item}")
+    if json_path:
+        write_json(json_path, d, indent=True)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,0 +1,542 @@
+"""FlyPose-104 releases: build (validate, normalise, datasheet, Croissant, checksums, reproducible
+zip), verify a release folder or zip, and diff two releases.
+
+Nothing outside the named roots is read or written: image names are checked, symlinks that leave
+the image root are refused, zip entries are checked before extraction.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import shutil
+import stat
+import tempfile
+import zipfile
+from collections import Counter
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from string import Template
+from typing import Any, Iterator
+
+import numpy as np
+
+from . import __version__
+from .coco import load_coco
+from .errors import FlyposeError
+from .images import inside, safe_relative
+from .io import atomic_write_bytes, dumps_json, read_json, read_yaml, sha256_bytes, sha256_file, yaml_line
+from .keypoints import KEYPOINT_NAMES, PERSON_CATEGORY
+from .schema import check, schema_errors
+from .stats import COCO_BUCKETS, TINY_BUCKETS
+from .validate import Report, format_report, validate
+
+ATTRIBUTE_FIELDS = ("collection", "background", "viewpoint", "altitude_m")
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # fixed: the same inputs give the same zip bytes
+CROISSANT_CONTEXT = {
+    "@language": "en", "@vocab": "https://schema.org/", "citeAs": "cr:citeAs", "column": "cr:column",
+    "conformsTo": "dct:conformsTo", "cr": "http://mlcommons.org/croissant/", "rai": "http://mlcommons.org/croissant/RAI/",
+    "data": {"@id": "cr:data", "@type": "@json"}, "dataType": {"@id": "cr:dataType", "@type": "@vocab"},
+    "dct": "http://purl.org/dc/terms/", "equivalentProperty": "cr:equivalentProperty",
+    "examples": {"@id": "cr:examples", "@type": "@json"}, "extract": "cr:extract", "field": "cr:field",
+    "fileProperty": "cr:fileProperty", "fileObject": "cr:fileObject", "fileSet": "cr:fileSet", "format": "cr:format",
+    "includes": "cr:includes", "isLiveDataset": "cr:isLiveDataset", "jsonPath": "cr:jsonPath", "key": "cr:key",
+    "md5": "cr:md5", "parentField": "cr:parentField", "path": "cr:path", "recordSet": "cr:recordSet",
+    "references": "cr:references", "regex": "cr:regex", "repeated": "cr:repeated", "replace": "cr:replace",
+    "samplingRate": "cr:samplingRate", "sc": "https://schema.org/", "separator": "cr:separator", "source": "cr:source",
+    "subField": "cr:subField", "transform": "cr:transform",
+}
+
+
+@dataclass
+class ReleaseMeta:
+    data: dict[str, Any]
+    path: Path
+    attributes: dict[str, dict[str, Any]]   # file name -> collection, background, viewpoint, altitude_m
+
+    @property
+    def name(self) -> str:
+        return self.data["name"]
+
+    @property
+    def version(self) -> str:
+        return self.data["version"]
+
+    @property
+    def folder(self) -> str:
+        return f"{self.name}-v{self.version}"
+
+
+def load_release(path: str | Path) -> ReleaseMeta:
+    path = Path(path)
+    data = read_yaml(path)
+    check("release", data, path, locate=lambda keys: yaml_line(path, keys))
+    attributes: dict[str, dict[str, Any]] = dict(data.get("images", {}))
+    if data.get("images_file"):
+        csv_path = path.parent / data["images_file"]
+        if not csv_path.is_file():
+            raise FlyposeError(f"{path}: images_file {data['images_file']!r} not found ({csv_path})")
+        with open(csv_path, newline="", encoding="utf-8-sig") as fh:
+            reader = csv.DictReader(fh)
+            missing = [c for c in ("file_name", *ATTRIBUTE_FIELDS) if c not in (reader.fieldnames or [])]
+            if missing:
+                raise FlyposeError(f"{csv_path}: missing column(s) {', '.join(missing)}")
+            for line, row in enumerate(reader, start=2):
+                name = row["file_name"]
+                if name in attributes:
+                    raise FlyposeError(f"{csv_path} line {line}: {name!r} is listed twice")
+                if row["viewpoint"] not in ("top-down", "oblique"):
+                    raise FlyposeError(f"{csv_path} line {line}: viewpoint must be top-down or oblique, not {row['viewpoint']!r}")
+                try:
+                    alt = float(row["altitude_m"])
+                except ValueError:
+                    raise FlyposeError(f"{csv_path} line {line}: altitude_m {row['altitude_m']!r} is not a number") from None
+                attributes[name] = {"collection": row["collection"], "background": row["background"],
+                                    "viewpoint": row["viewpoint"], "altitude_m": alt}
+    return ReleaseMeta(data=data, path=path, attributes=attributes)
+
+
+# ---------------------------------------------------------------- build
+
+
+def normalise(coco: dict, meta: ReleaseMeta) -> dict:
+    """The release's COCO person file: one category, ids by file name, area = w*h, attributes attached."""
+    images = sorted(coco["images"], key=lambda im: im["file_name"])  # names are unique (_collect_images)
+    names = [im["file_name"] for im in images]
+    missing = [n for n in names if n not in meta.attributes]
+    if missing:
+        raise FlyposeError(f"{meta.path}: no attributes (collection, background, viewpoint, altitude_m) for "
+                           f"{len(missing)} image(s), e.g. {missing[0]!r}; add them to {meta.data.get('images_file') or 'images'}")
+    new_id = {im["id"]: i + 1 for i, im in enumerate(images)}
+    out_images = [{"id": new_id[im["id"]], "file_name": im["file_name"], "width": im["width"], "height": im["height"],
+                   "attributes": {**im.get("attributes", {}), **meta.attributes[im["file_name"]],
+                                  "original_id": im["id"]}} for im in images]
+    anns = sorted(coco["annotations"], key=lambda a: (new_id[a["image_id"]], a["id"]))
+    out_anns = []
+    for a in anns:
+        x, y, w, h = (float(v) for v in a["bbox"])
+        ann = {"id": len(out_anns) + 1, "image_id": new_id[a["image_id"]], "category_id": 1,
+               "bbox": [x, y, w, h], "area": w * h, "iscrowd": int(a.get("iscrowd", 0)),
+               "attributes": {**a.get("attributes", {}), "original_id": a["id"]}}
+        if a.get("keypoints") is not None:
+            ann["keypoints"] = [float(v) if i % 3 != 2 else int(v) for i, v in enumerate(a["keypoints"])]
+            ann["num_keypoints"] = int(a.get("num_keypoints", sum(1 for v in a["keypoints"][2::3] if v > 0)))
+        out_anns.append(ann)
+    return {
+        "info": {"description": meta.data["description"], "version": meta.version, "name": meta.name,
+                 "flypose": {"tool_version": __version__, "area_rule": "area = w * h of the box"}},
+        "licenses": [{"id": 1, "name": meta.data["licence"]["name"], "url": meta.data["licence"]["url"]}],
+        "categories": [PERSON_CATEGORY],
+        "images": out_images,
+        "annotations": out_anns,
+    }
+
+
+def release_stats(coco: dict) -> dict[str, Any]:
+    persons = [a for a in coco["annotations"] if not a["iscrowd"]]
+    alts = [im["attributes"]["altitude_m"] for im in coco["images"]]
+    vis = np.zeros((len(KEYPOINT_NAMES), 3), int)
+    for a in persons:
+        for k, v in enumerate(a.get("keypoints", [0] * 51)[2::3]):
+            vis[k, int(v)] += 1
+    side = np.sqrt([a["bbox"][2] * a["bbox"][3] for a in persons]) if persons else np.zeros(0)
+    return {
+        "images": len(coco["images"]), "persons": len(persons), "dont_care": len(coco["annotations"]) - len(persons),
+        "labelled_keypoints": int(vis[:, 1:].sum()),
+        "altitude_m": {"min": min(alts), "median": float(np.median(alts)), "max": max(alts),
+                       "bins": _altitude_bins(alts)},
+        "background": dict(sorted(Counter(im["attributes"]["background"] for im in coco["images"]).items())),
+        "viewpoint": dict(sorted(Counter(im["attributes"]["viewpoint"] for im in coco["images"]).items())),
+        "collection": dict(sorted(Counter(im["attributes"]["collection"] for im in coco["images"]).items())),
+        "keypoint_visibility": {KEYPOINT_NAMES[k]: {"v0": int(vis[k, 0]), "v1": int(vis[k, 1]), "v2": int(vis[k, 2])}
+                                for k in range(len(KEYPOINT_NAMES))},
+        "box_sizes": {**{f"coco_{n}": int(((side ** 2 >= lo) & (side ** 2 < hi)).sum()) for n, lo, hi in COCO_BUCKETS},
+                      **{f"side_{n}": int(((side >= lo) & (side < hi)).sum()) for n, lo, hi in TINY_BUCKETS}},
+    }
+
+
+def _altitude_bins(alts: list[float]) -> dict[str, int]:
+    edges = [0, 10, 20, 30, 40, 50, float("inf")]
+    out = {}
+    for lo, hi in zip(edges, edges[1:]):
+        label = f"{lo:g}-{hi:g} m" if hi != float("inf") else f">= {lo:g} m"
+        out[label] = sum(1 for a in alts if lo <= a < hi)
+    return out
+
+
+def _table(rows: dict[str, Any], header: tuple[str, str]) -> str:
+    lines = [f"| {header[0]} | {header[1]} |", "| --- | ---: |"]
+    lines += [f"| {k} | {v} |" for k, v in rows.items()]
+    return "\n".join(lines)
+
+
+def datasheet(meta: ReleaseMeta, stats: dict[str, Any], template: str) -> str:
+    vis = stats["keypoint_visibility"]
+    vis_table = "\n".join(["| keypoint | v=0 | v=1 | v=2 |", "| --- | ---: | ---: | ---: |"]
+                          + [f"| {k} | {c['v0']} | {c['v1']} | {c['v2']} |" for k, c in vis.items()])
+    return Template(template).substitute(
+        name=meta.name, version=meta.version, description=meta.data["description"].strip(),
+        homepage=meta.data.get("homepage", "-"), status=meta.data.get("status", "draft"),
+        licence=f"{meta.data['licence']['name']} ({meta.data['licence']['id']}, {meta.data['licence']['url']})",
+        creators=", ".join(c["name"] + (f" ({c['affiliation']})" if c.get("affiliation") else "")
+                           for c in meta.data["creators"]),
+        images=stats["images"], persons=stats["persons"], dont_care=stats["dont_care"],
+        labelled_keypoints=stats["labelled_keypoints"],
+        altitude_min=f"{stats['altitude_m']['min']:g}", altitude_median=f"{stats['altitude_m']['median']:g}",
+        altitude_max=f"{stats['altitude_m']['max']:g}",
+        altitude_table=_table(stats["altitude_m"]["bins"], ("altitude", "images")),
+        background_table=_table(stats["background"], ("background", "images")),
+        viewpoint_table=_table(stats["viewpoint"], ("viewpoint", "images")),
+        collection_table=_table(stats["collection"], ("collection", "images")),
+        visibility_table=vis_table,
+        box_table=_table(stats["box_sizes"], ("bucket", "persons")),
+        citation=meta.data["citation"].strip(),
+    )
+
+
+IMAGE_COLUMNS = ("id", "file_name", "width", "height", "collection", "background", "viewpoint", "altitude_m")
+PERSON_COLUMNS = ("id", "image_id", "x", "y", "w", "h", "area", "iscrowd", "num_keypoints")
+
+
+def record_tables(coco: dict) -> dict[str, bytes]:
+    """Flat CSV views of the release for Croissant record sets (one row per image, one per annotation).
+
+    Croissant reads every field of a record set from one file; COCO json holds two tables of
+    different lengths, which mlcroissant cannot extract side by side, so the release ships both as CSV.
+    """
+    def to_csv(columns, rows) -> bytes:
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(columns)
+        writer.writerows(rows)
+        return buf.getvalue().encode()
+
+    images = [(im["id"], im["file_name"], im["width"], im["height"],
+               *(im["attributes"][k] for k in ATTRIBUTE_FIELDS)) for im in coco["images"]]
+    persons = [(a["id"], a["image_id"], *a["bbox"], a["area"], a["iscrowd"], a.get("num_keypoints", 0))
+               for a in coco["annotations"]]
+    return {"images.csv": to_csv(IMAGE_COLUMNS, images), "persons.csv": to_csv(PERSON_COLUMNS, persons)}
+
+
+def croissant(meta: ReleaseMeta, files: dict[str, bytes], image_ext: set[str]) -> dict[str, Any]:
+    """MLCommons Croissant 1.0 metadata: the files, the image file set, and two record sets."""
+    types = {"id": "sc:Integer", "width": "sc:Integer", "height": "sc:Integer", "image_id": "sc:Integer",
+             "iscrowd": "sc:Integer", "num_keypoints": "sc:Integer", "altitude_m": "sc:Float", "x": "sc:Float",
+             "y": "sc:Float", "w": "sc:Float", "h": "sc:Float", "area": "sc:Float"}
+
+    def record_set(name: str, table: str, columns: tuple[str, ...], description: str) -> dict:
+        return {"@type": "cr:RecordSet", "@id": name, "name": name, "description": description,
+                "field": [{"@type": "cr:Field", "@id": f"{name}/{c}", "name": c, "dataType": types.get(c, "sc:Text"),
+                           "source": {"fileObject": {"@id": table}, "extract": {"column": c}}} for c in columns]}
+
+    formats = {".json": "application/json", ".csv": "text/csv"}
+    distribution = [{"@type": "cr:FileObject", "@id": name, "name": name, "contentUrl": name,
+                     "encodingFormat": formats[Path(name).suffix], "sha256": sha256_bytes(data)}
+                    for name, data in sorted(files.items())]
+    distribution += [{"@type": "cr:FileSet", "@id": f"images{ext}", "name": f"images{ext}",
+                      "encodingFormat": {".jpg": "image/jpeg", ".jpeg": "image/jpeg", ".png": "image/png"}.get(ext, "application/octet-stream"),
+                      "includes": f"images/**/*{ext}"} for ext in sorted(image_ext)]
+    doc = {
+        "@context": CROISSANT_CONTEXT,
+        "@type": "sc:Dataset",
+        "name": meta.name,
+        "description": meta.data["description"].strip(),
+        "conformsTo": "http://mlcommons.org/croissant/1.0",
+        "url": meta.data.get("homepage", ""),
+        "version": meta.version,
+        "license": meta.data["licence"]["url"],
+        "citeAs": meta.data["citation"].strip(),
+        "creator": [{"@type": "sc:Person", "name": c["name"]} for c in meta.data["creators"]],
+        "distribution": distribution,
+        "recordSet": [
+            record_set("images", "images.csv", IMAGE_COLUMNS, "One record per image, with its release attributes."),
+            record_set("persons", "persons.csv", PERSON_COLUMNS,
+                       "One record per annotation (person or don't-care region); keypoints are in annotations.json."),
+        ],
+    }
+    if meta.data.get("date_published"):
+        doc["datePublished"] = meta.data["date_published"]
+    return doc
+
+
+def _collect_images(coco: dict, images_dir: Path) -> dict[str, Path]:
+    root = images_dir.resolve()
+    if not root.is_dir():
+        raise FlyposeError(f"--images {images_dir}: not a folder")
+    out = {}
+    if not all(isinstance(im, dict) and isinstance(im.get("file_name"), str) for im in coco["images"]):
+        raise FlyposeError("every image record needs a file_name string; run 'flypose-data validate' on the annotations")
+    names = Counter(im["file_name"] for im in coco["images"])
+    twice = [n for n, c in names.items() if c > 1]
+    if twice:
+        raise FlyposeError(f"image {twice[0]!r} is listed twice in the annotations; each image once")
+    for im in coco["images"]:
+        rel = safe_relative(im["file_name"])
+        if rel is None or rel != im["file_name"]:
+            raise FlyposeError(f"image file_name {im['file_name']!r} is absolute, climbs out with '..' or is not "
+                               "a clean relative POSIX path; refused")
+        src = images_dir / rel
+        if not src.is_file():
+            raise FlyposeError(f"image {rel!r} not found under {images_dir}")
+        if not inside(src, root):
+            raise FlyposeError(f"image {rel!r} is a symlink that points out of {images_dir}; refused")
+        out[rel] = src
+    return out
+
+
+def _checksums(folder: Path) -> bytes:
+    lines = []
+    for p in sorted(folder.rglob("*")):
+        if p.is_file() and p.name != "SHA256SUMS":
+            lines.append(f"{sha256_file(p)}  {p.relative_to(folder).as_posix()}\n")
+    return "".join(lines).encode()
+
+
+def _zip_folder(folder: Path, out: Path) -> Path:
+    """Sorted entries, fixed dates and modes: byte-identical for the same files."""
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=9) as zf:
+        for p in sorted(folder.rglob("*")):
+            if not p.is_file():
+                continue
+            info = zipfile.ZipInfo(f"{folder.name}/{p.relative_to(folder).as_posix()}", date_time=ZIP_DATE)
+            info.external_attr = (stat.S_IFREG | 0o644) << 16
+            info.create_system = 3
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, p.read_bytes(), compress_type=zipfile.ZIP_DEFLATED, compresslevel=9)
+    return atomic_write_bytes(out, buf.getvalue())
+
+
+@dataclass
+class BuiltRelease:
+    folder: Path
+    zip_path: Path
+    stats: dict[str, Any]
+    report: Report
+
+
+def build_release(release_yaml: str | Path, annotations: str | Path, images_dir: str | Path,
+                  dist: str | Path) -> BuiltRelease:
+    meta = load_release(release_yaml)
+    dist = Path(dist)
+    folder = dist / meta.folder
+    zip_path = dist / f"{meta.folder}.zip"
+    if folder.exists() or zip_path.exists():
+        raise FlyposeError(f"{folder} already exists: version {meta.version} was built before; bump 'version' "
+                           f"in {meta.path} (releases are never overwritten)")
+    coco = load_coco(annotations)
+    sources = _collect_images(coco, Path(images_dir))  # path safety first: nothing outside is read
+    report = validate(coco, Report(str(annotations)), images_root=images_dir)
+    if report.errors or report.unusable:
+        raise FlyposeError(f"{annotations}: validation found {report.errors} error(s); the release is blocked.\n"
+                           + format_report(report))
+    normal = normalise(coco, meta)
+    stats = release_stats(normal)
+    expected = meta.data.get("expected", {})
+    for key in ("images", "persons"):
+        if key in expected and stats[key] != expected[key]:
+            raise FlyposeError(f"{meta.path}: expected {expected[key]} {key}, the annotations have {stats[key]}; "
+                               "fix the annotations or update 'expected'")
+    if "altitude_m" in expected:
+        lo, hi = expected["altitude_m"]
+        if stats["altitude_m"]["min"] < lo or stats["altitude_m"]["max"] > hi:
+            raise FlyposeError(f"{meta.path}: altitudes {stats['altitude_m']['min']:g}-{stats['altitude_m']['max']:g} m "
+                               f"fall outside the expected {lo:g}-{hi:g} m")
+
+    template_path = meta.path.parent / "DATASHEET.template.md"
+    template = template_path.read_text(encoding="utf-8") if template_path.is_file() else "# $name v$version\n"
+    dist.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{meta.folder}.", dir=dist))
+    try:
+        stage = tmp / meta.folder
+        (stage / "images").mkdir(parents=True)
+        files = {"annotations.json": dumps_json(normal, indent=True), **record_tables(normal)}
+        for name, data in files.items():
+            (stage / name).write_bytes(data)
+        for rel, src in sorted(sources.items()):
+            dst = stage / "images" / rel
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, dst)
+        (stage / "LICENSE").write_text(_licence_text(meta), encoding="utf-8")
+        (stage / "DATASHEET.md").write_text(datasheet(meta, stats, template), encoding="utf-8")
+        exts = {Path(n).suffix.lower() for n in sources}
+        (stage / "croissant.json").write_bytes(dumps_json(croissant(meta, files, exts), indent=True))
+        (stage / "SHA256SUMS").write_bytes(_checksums(stage))
+        _zip_folder(stage, tmp / f"{meta.folder}.zip")
+        stage.rename(folder)
+        (tmp / f"{meta.folder}.zip").rename(zip_path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return BuiltRelease(folder=folder, zip_path=zip_path, stats=stats, report=report)
+
+
+def _licence_text(meta: ReleaseMeta) -> str:
+    lic = meta.data["licence"]
+    if lic.get("text_file"):
+        path = meta.path.parent / lic["text_file"]
+        if not path.is_file():
+            raise FlyposeError(f"{meta.path}: licence text_file {lic['text_file']!r} not found")
+        return path.read_text(encoding="utf-8")
+    return f"{meta.name} v{meta.version} is released under {lic['name']} ({lic['id']}).\nFull text: {lic['url']}\n"
+
+
+# ---------------------------------------------------------------- verify and diff
+
+
+@contextmanager
+def opened_release(path: str | Path) -> Iterator[Path]:
+    """A release folder as is, or a zip extracted (with entry checks) into a temporary folder."""
+    path = Path(path)
+    if path.is_dir():
+        yield path
+        return
+    if not zipfile.is_zipfile(path):
+        raise FlyposeError(f"{path}: neither a release folder nor a zip")
+    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(path) as zf:
+        root = Path(tmp).resolve()
+        tops = set()
+        for info in zf.infolist():
+            name = info.filename
+            if safe_relative(name) != name.rstrip("/") or "\\" in name:
+                raise FlyposeError(f"{path}: entry {name!r} is absolute or climbs out with '..'; refused")
+            if stat.S_ISLNK(info.external_attr >> 16):
+                raise FlyposeError(f"{path}: entry {name!r} is a symlink; refused")
+            if not (root / name).resolve().is_relative_to(root):
+                raise FlyposeError(f"{path}: entry {name!r} would land outside the extraction folder; refused")
+            tops.add(name.split("/", 1)[0])
+        if len(tops) != 1:
+            raise FlyposeError(f"{path}: a release zip holds one top folder, found {sorted(tops)}")
+        zf.extractall(root)
+        yield root / tops.pop()
+
+
+@dataclass
+class Verification:
+    problems: list[str]
+    files: int
+    report: Report | None
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def verify_release(path: str | Path) -> Verification:
+    problems: list[str] = []
+    report = None
+    with opened_release(path) as folder:
+        sums = folder / "SHA256SUMS"
+        listed: dict[str, str] = {}
+        if not sums.is_file():
+            problems.append("SHA256SUMS is missing")
+        else:
+            for n, line in enumerate(sums.read_text().splitlines(), start=1):
+                digest, _, name = line.partition("  ")
+                if safe_relative(name) != name:
+                    problems.append(f"SHA256SUMS line {n}: unsafe path {name!r}")
+                    continue
+                listed[name] = digest
+        present = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()} - {"SHA256SUMS"}
+        for name in sorted(present - set(listed)):
+            problems.append(f"{name}: not in SHA256SUMS")
+        for name, digest in sorted(listed.items()):
+            if name not in present:
+                problems.append(f"{name}: listed in SHA256SUMS but missing")
+            elif sha256_file(folder / name) != digest:
+                problems.append(f"{name}: checksum differs from SHA256SUMS")
+        ann = folder / "annotations.json"
+        if ann.is_file():
+            coco = read_json(ann)
+            for msg in schema_errors("coco-person", coco)[:10]:
+                problems.append(f"annotations.json schema: {msg}")
+            report = validate(coco, Report("annotations.json"), images_root=folder / "images")
+            if report.errors:
+                problems.append(f"annotations.json: validate found {report.errors} error(s)")
+            problems += _check_croissant(folder, coco)
+        else:
+            problems.append("annotations.json is missing")
+    return Verification(problems=problems, files=len(present), report=report)
+
+
+def _check_croissant(folder: Path, coco: dict) -> list[str]:
+    """Croissant metadata loads with mlcroissant (when installed) and yields one record per image."""
+    if not (folder / "croissant.json").is_file():
+        return ["croissant.json is missing"]
+    try:
+        import mlcroissant as mlc
+    except ImportError:
+        return []
+    import logging
+
+    logging.getLogger("absl").setLevel(logging.ERROR)
+    try:
+        ds = mlc.Dataset(jsonld=str(folder / "croissant.json"))
+        n = sum(1 for _ in ds.records("images"))
+    except Exception as exc:  # mlcroissant raises its own ValidationError and others
+        return [f"croissant.json: mlcroissant could not load it: {str(exc).splitlines()[0]}"]
+    if n != len(coco["images"]):
+        return [f"croissant.json: {n} image records, annotations.json has {len(coco['images'])} images"]
+    return []
+
+
+def _iou(a: list[float], b: list[float]) -> float:
+    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = a[2] * a[3] + b[2] * b[3] - inter
+    return inter / union if union > 0 else 0.0
+
+
+def _release_attributes(image: dict) -> dict:
+    return {k: v for k, v in image.get("attributes", {}).items() if k != "original_id"}
+
+
+def diff_releases(old: str | Path, new: str | Path) -> dict[str, Any]:
+    """Images added/removed/changed (by name and checksum); annotations matched per image by IoU >= 0.5."""
+    def load(folder: Path) -> tuple[dict, dict[str, str]]:
+        coco = read_json(folder / "annotations.json")
+        sums = {}
+        for line in (folder / "SHA256SUMS").read_text().splitlines():
+            digest, _, name = line.partition("  ")
+            sums[name] = digest
+        return coco, sums
+
+    with opened_release(old) as a_dir, opened_release(new) as b_dir:
+        (a, a_sums), (b, b_sums) = load(a_dir), load(b_dir)
+    a_imgs = {im["file_name"]: im for im in a["images"]}
+    b_imgs = {im["file_name"]: im for im in b["images"]}
+    out: dict[str, Any] = {
+        "images_added": sorted(set(b_imgs) - set(a_imgs)),
+        "images_removed": sorted(set(a_imgs) - set(b_imgs)),
+        "images_changed": sorted(n for n in set(a_imgs) & set(b_imgs)
+                                 if a_sums.get(f"images/{n}") != b_sums.get(f"images/{n}")
+                                 or _release_attributes(a_imgs[n]) != _release_attributes(b_imgs[n])
+                                 or (a_imgs[n]["width"], a_imgs[n]["height"]) != (b_imgs[n]["width"], b_imgs[n]["height"])),
+        "annotations_added": [], "annotations_removed": [], "annotations_changed": [],
+    }
+
+    def by_name(coco: dict) -> dict[str, list[dict]]:
+        names = {im["id"]: im["file_name"] for im in coco["images"]}
+        groups: dict[str, list[dict]] = {}
+        for ann in coco["annotations"]:
+            groups.setdefault(names[ann["image_id"]], []).append(ann)
+        return groups
+
+    a_anns, b_anns = by_name(a), by_name(b)
+    for name in sorted(set(a_anns) | set(b_anns)):
+        olds, news = list(a_anns.get(name, [])), list(b_anns.get(name, []))
+        pairs = sorted(((_iou(o["bbox"], n["bbox"]), i, j) for i, o in enumerate(olds) for j, n in enumerate(news)),
+                       reverse=True)
+        used_o, used_n = set(), set()
+        for iou, i, j in pairs:
+            if iou < 0.5 or i in used_o or j in used_n:
+                continue
+            used_o.add(i)
+            used_n.add(j)
+            o, n = olds[i], news[j]
+            if (o["bbox"], o.get("keypoints"), o["iscrowd"]) != (n["bbox"], n.get("keypoints"), n["iscrowd"]):
+                out["annotations_changed"].append({"image": name, "old_id": o["id"], "new_id": n["id"]})
+        out["annotations_removed"] += [{"image": name, "old_id": olds[i]["id"]} for i in range(len(olds)) if i not in used_o]
+        out["annotations_added"] += [{"image": name, "new_id": news[j]["id"]} for j in range(len(news)) if j not in used_n]
+    return out

@@ -1,0 +1,148 @@
+"""FlyPose-104 releases on a generated fixture with the published counts."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import zipfile
+from pathlib import Path
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from flypose_data.cli import main
+from flypose_data.errors import FlyposeError
+from flypose_data.release import build_release, diff_releases, load_release, verify_release
+
+from .release_fixture import REPO, make_fixture
+
+
+@pytest.fixture
+def fixture(tmp_path):
+    return make_fixture(tmp_path / "src")
+
+
+def test_build_verify_and_reproducible_zip(fixture, tmp_path):
+    built = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    folder = built.folder
+    assert folder.name == "FlyPose-104-v1.0.0"
+    assert {p.name for p in folder.iterdir()} == {"annotations.json", "images", "LICENSE", "DATASHEET.md",
+                                                  "croissant.json", "SHA256SUMS", "images.csv", "persons.csv"}
+    coco = json.loads((folder / "annotations.json").read_text())
+    assert len(coco["images"]) == 104 and len(coco["annotations"]) == 193
+    assert [im["id"] for im in coco["images"]] == list(range(1, 105))
+    assert all({"collection", "background", "viewpoint", "altitude_m"} <= set(im["attributes"]) for im in coco["images"])
+    sheet = (folder / "DATASHEET.md").read_text()
+    assert "| images | 104 |" in sheet and "| persons (boxes with keypoints) | 193 |" in sheet
+    assert "min 5, median" in sheet and "max 50" in sheet and "| snow |" in sheet and "| left_eye |" in sheet
+    assert "$" not in sheet.replace("$name", "")  # every placeholder filled
+    v = verify_release(folder)
+    assert v.ok, v.problems
+    assert verify_release(built.zip_path).ok
+    again = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist2")
+    assert again.zip_path.read_bytes() == built.zip_path.read_bytes()
+    with zipfile.ZipFile(built.zip_path) as zf:
+        assert all(n.startswith("FlyPose-104-v1.0.0/") for n in zf.namelist())
+
+
+def test_croissant_loads_offline_with_mlcroissant(fixture, tmp_path):
+    mlc = pytest.importorskip("mlcroissant")
+    built = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    ds = mlc.Dataset(jsonld=str(built.folder / "croissant.json"))
+    images = list(ds.records("images"))
+    persons = list(ds.records("persons"))
+    assert len(images) == 104 and len(persons) == 193
+    alts = sorted(r["images/altitude_m"] for r in images)
+    assert alts[0] == 5.0 and alts[-1] == 50.0
+
+
+def test_tampering_is_caught(fixture, tmp_path):
+    built = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    img = next((built.folder / "images").iterdir())
+    img.write_bytes(img.read_bytes() + b"x")
+    (built.folder / "extra.txt").write_text("hi")
+    v = verify_release(built.folder)
+    assert not v.ok
+    assert any("checksum differs" in p for p in v.problems) and any("extra.txt: not in SHA256SUMS" in p for p in v.problems)
+    res = CliRunner().invoke(main, ["release", "verify", str(built.folder)])
+    assert res.exit_code == 1 and "FAILED" in res.output
+
+
+def test_validation_errors_block_the_release(fixture, tmp_path):
+    coco = json.loads(fixture["annotations"].read_text())
+    coco["annotations"][0]["num_keypoints"] += 1
+    fixture["annotations"].write_text(json.dumps(coco))
+    with pytest.raises(FlyposeError, match="validation found 1 error"):
+        build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    assert not (tmp_path / "dist" / "FlyPose-104-v1.0.0").exists()
+
+
+def test_existing_version_is_refused(fixture, tmp_path):
+    build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    res = CliRunner().invoke(main, ["release", "build", str(fixture["release"]), "--annotations",
+                                    str(fixture["annotations"]), "--images", str(fixture["images"]),
+                                    "-o", str(tmp_path / "dist")])
+    assert res.exit_code == 2 and "already exists" in res.output
+
+
+@pytest.mark.parametrize("defect,message", [
+    ("absolute", "is absolute, climbs out"),
+    ("dotdot", "is absolute, climbs out"),
+    ("twice", "is listed twice"),
+    ("symlink", "points out of"),
+])
+def test_unsafe_inputs_are_refused(fixture, tmp_path, defect, message):
+    coco = json.loads(fixture["annotations"].read_text())
+    if defect == "absolute":
+        coco["images"][0]["file_name"] = "/etc/passwd"
+    elif defect == "dotdot":
+        coco["images"][0]["file_name"] = "../annotations.json"
+    elif defect == "twice":
+        coco["images"].append({**coco["images"][0], "id": 99999})
+    else:
+        outside = tmp_path / "outside.jpg"
+        shutil.copy(fixture["images"] / coco["images"][0]["file_name"], outside)
+        target = fixture["images"] / coco["images"][0]["file_name"]
+        target.unlink()
+        target.symlink_to(outside)
+    fixture["annotations"].write_text(json.dumps(coco))
+    with pytest.raises(FlyposeError, match=message):
+        build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+
+
+def test_zip_with_escaping_entry_is_refused(tmp_path):
+    bad = tmp_path / "bad.zip"
+    with zipfile.ZipFile(bad, "w") as zf:
+        zf.writestr("FlyPose-104-v1.0.0/../../evil.txt", "x")
+    with pytest.raises(FlyposeError, match="climbs out"):
+        verify_release(bad)
+    assert not (tmp_path.parent / "evil.txt").exists()
+
+
+def test_diff_two_versions(fixture, tmp_path):
+    old = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist").folder
+    coco = json.loads(fixture["annotations"].read_text())
+    removed_image = coco["images"].pop()
+    coco["annotations"] = [a for a in coco["annotations"] if a["image_id"] != removed_image["id"]]
+    coco["annotations"][0]["bbox"][0] += 0.5
+    coco["annotations"][0]["keypoints"][0] += 0.5 if coco["annotations"][0]["keypoints"][2] else 0
+    fixture["annotations"].write_text(json.dumps(coco))
+    meta = yaml.safe_load(fixture["release"].read_text())
+    meta["version"] = "1.1.0"
+    meta["expected"] = {"images": 103, "persons": len(coco["annotations"])}
+    fixture["release"].write_text(yaml.safe_dump(meta))
+    new = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    d = diff_releases(old, new.zip_path)
+    assert d["images_removed"] == [removed_image["file_name"]] and d["images_added"] == []
+    assert len(d["annotations_removed"]) == sum(1 for a in json.loads((old / "annotations.json").read_text())["annotations"]
+                                                if a["image_id"] == 104)
+    assert len(d["annotations_changed"]) == 1 and d["annotations_added"] == []
+    res = CliRunner().invoke(main, ["release", "diff", str(old), str(new.folder)])
+    assert res.exit_code == 0 and "images_removed         1" in res.output
+
+
+def test_repo_release_metadata_is_valid():
+    meta = load_release(REPO / "FlyPose-104/release.yaml")
+    assert meta.name == "FlyPose-104" and meta.data["expected"] == {"images": 104, "persons": 193, "altitude_m": [5, 50]}
+    assert (REPO / "FlyPose-104/CHANGELOG.md").is_file() and (REPO / "FlyPose-104/DATASHEET.template.md").is_file()
