@@ -9,11 +9,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from . import __version__
 from .cards import DatasetCard
 from .errors import FlyposeError
 from .formats import get_reader
-from .images import decode_many, header_size, inside, safe_relative
+from .images import RootGuard, decode_many, header_size, safe_relative
 from .io import dumps_json, gc_paused, read_text_lines, write_json
 from .keypoints import PERSON_CATEGORY
 from .ledger import Ledger
@@ -130,17 +132,6 @@ def _number(val: Any) -> Any:
     return val
 
 
-def _ignore_reason(card: DatasetCard, obj: SourceObject) -> str | None:
-    if obj.label in card.ignore_labels:
-        return f"class:{obj.label}"
-    if obj.fields.get("iscrowd") in (1, True):
-        return "iscrowd"
-    for rule in card.data.get("ignore_when", []):
-        if rule["field"] in obj.fields and obj.fields[rule["field"]] == rule["equals"]:
-            return f"{rule['field']}={rule['equals']}"
-    return None
-
-
 @gc_paused()
 def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
             images_root: str | Path | None = None, annotations: str | None = None,
@@ -180,12 +171,14 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         decoded = dict(zip(names, decode_many(paths)))
 
     images_out: list[dict] = []
-    anns_out: list[dict] = []
+    kept_images: list[SourceImage] = []
+    sizes: list[tuple[int, int]] = []
+    guard = RootGuard(root)
     for name in names:
         image = by_name[name]
         path = root / name
         w, h = image.width, image.height
-        if path.exists() and not inside(path, root):
+        if not guard.allows(path):
             ledger.image_problem(name, "outside_root", f"{path} resolves outside {root}; refused")
             _drop_all(ledger, image, "outside_root")
             continue
@@ -203,15 +196,14 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
                                      "the decoded size is used")
             w, h = size
         elif not (w and h):
-            size = header_size(path) if path.is_file() else None
+            size = header_size(path)
             if size is None:
-                reason = "image_not_found" if not path.is_file() else "image_unreadable"
+                reason = "image_unreadable" if path.is_file() else "image_not_found"
                 ledger.image_problem(name, reason,
                                      f"no size in the annotation and none readable from {path}")
                 _drop_all(ledger, image, reason)
                 continue
             w, h = size
-        image_id = len(images_out) + 1
         attrs: dict[str, Any] = {"source": card.name, "split": layout.split,
                                  "modality": card.modality, "original_file": name}
         if image.source_id is not None:
@@ -219,14 +211,11 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         if image.annotation_file:
             attrs["annotation_file"] = image.annotation_file
         attrs.update(_metadata(card, image))
-        images_out.append({"id": image_id, "file_name": name, "width": w, "height": h,
+        images_out.append({"id": len(images_out) + 1, "file_name": name, "width": w, "height": h,
                            "attributes": attrs})
-        for obj in image.objects:
-            ann = _annotation(card, obj, image, w, h, ledger, point_box_size)
-            if ann is not None:
-                ann["id"] = len(anns_out) + 1
-                ann["image_id"] = image_id
-                anns_out.append(ann)
+        kept_images.append(image)
+        sizes.append((w, h))
+    anns_out = _annotations(card, kept_images, sizes, ledger, point_box_size)
 
     coco = {
         "info": {
@@ -251,59 +240,150 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
 
 
 def _drop_all(ledger: Ledger, image: SourceImage, reason: str) -> None:
-    for obj in image.objects:
-        ledger.drop(image.annotation_file or image.file_name, reason, line=obj.line,
-                    source_id=obj.source_id)
+    for line, source_id in image.refs():
+        ledger.drop(image.annotation_file or image.file_name, reason, line=line, source_id=source_id)
 
 
-def _annotation(card: DatasetCard, obj: SourceObject, image: SourceImage, w: int, h: int,
-                ledger: Ledger, point_box_size: float | None) -> dict[str, Any] | None:
-    where = image.annotation_file or image.file_name
-    label = obj.label
-    if label not in card.person_labels and label not in card.ignore_labels:
-        ledger.drop(where, "non_person_class", line=obj.line, source_id=obj.source_id,
-                    detail=label)
-        return None
-    attrs: dict[str, Any] = {"source_class": label}
-    if obj.bbox is None:
-        px, py = obj.point
-        s = float(point_box_size)
-        x, y, bw, bh = px - s / 2, py - s / 2, s, s
-        attrs["pseudo_box"] = True
-    else:
-        x, y, bw, bh = obj.bbox
-        if image.normalised:
-            x, y, bw, bh = x * w, y * h, bw * w, bh * h
-    x0, y0 = max(0.0, x), max(0.0, y)
-    x1, y1 = min(float(w), x + bw), min(float(h), y + bh)
+class _Columns:
+    """Every object of a split as columns, in image order then source order."""
+
+    def __init__(self, field_names: set[str]):
+        self.image: list[int] = []
+        self.labels: list[str] = []
+        self.x: list[float] = []
+        self.y: list[float] = []
+        self.w: list[float] = []
+        self.h: list[float] = []
+        self.lines: list[int | None] = []
+        self.source_ids: list[Any] = []
+        self.pseudo: list[bool] = []
+        self.keypoints: list[list[float] | None] = []
+        self.fields: dict[str, list] = {k: [] for k in field_names}
+
+    def add_objects(self, k: int, objects: list[SourceObject], point_box_size: float | None) -> None:
+        for o in objects:
+            if o.bbox is None:  # a point: an explicit pseudo box around it
+                s = float(point_box_size)
+                box = (o.point[0] - s / 2, o.point[1] - s / 2, s, s)
+            else:
+                box = o.bbox
+            self.image.append(k)
+            self.labels.append(o.label)
+            self.x.append(box[0])
+            self.y.append(box[1])
+            self.w.append(box[2])
+            self.h.append(box[3])
+            self.lines.append(o.line)
+            self.source_ids.append(o.source_id)
+            self.pseudo.append(o.bbox is None)
+            self.keypoints.append(o.keypoints)
+            for key, col in self.fields.items():
+                col.append(o.fields.get(key))
+
+    def add_table(self, k: int, t) -> None:
+        n = len(t)
+        self.image.extend([k] * n)
+        self.labels.extend(t.labels)
+        for col, i in ((self.x, 0), (self.y, 1), (self.w, 2), (self.h, 3)):
+            col.extend(t.boxes[:, i].tolist())
+        self.lines.extend(t.lines)
+        self.source_ids.extend([None] * n)
+        self.pseudo.extend([False] * n)
+        self.keypoints.extend([None] * n)
+        for key, col in self.fields.items():
+            col.extend(t.fields.get(key, [None] * n))
+
+
+def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple[int, int]],
+                 ledger: Ledger, point_box_size: float | None) -> list[dict[str, Any]]:
+    """Classify, clip and account for every object of the kept images, column by column."""
+    rules = card.data.get("ignore_when", [])
+    attribute_fields = ("occlusion", "truncation")
+    cols = _Columns({"iscrowd", *attribute_fields, *(r["field"] for r in rules)})
+    for k, image in enumerate(images):
+        cols.add_objects(k, image.objects, point_box_size)
+        if image.table is not None:
+            cols.add_table(k, image.table)
+    n = len(cols.labels)
+    if n == 0:
+        return []
+    img = np.asarray(cols.image, np.int64)
+    wh = np.asarray(sizes, np.float64)
+    iw, ih = wh[img, 0], wh[img, 1]
+    x, y, bw, bh = (np.asarray(c, np.float64) for c in (cols.x, cols.y, cols.w, cols.h))
+    normalised = np.asarray([im.normalised for im in images], bool)[img]
+    x, bw = np.where(normalised, x * iw, x), np.where(normalised, bw * iw, bw)
+    y, bh = np.where(normalised, y * ih, y), np.where(normalised, bh * ih, bh)
+
+    kind = {label: 1 for label in card.person_labels} | {label: 2 for label in card.ignore_labels}
+    cls = np.fromiter((kind.get(label, 0) for label in cols.labels), np.int8, n)
+    x0, y0 = np.maximum(0.0, x), np.maximum(0.0, y)
+    x1, y1 = np.minimum(iw, x + bw), np.minimum(ih, y + bh)
     cw, ch = x1 - x0, y1 - y0
-    if cw < 1 or ch < 1:
-        ledger.drop(where, "degenerate_box", line=obj.line, source_id=obj.source_id,
-                    detail=f"box [{x:g}, {y:g}, {bw:g}, {bh:g}] is under 1 px after clipping to {w}x{h}")
-        return None
-    if (x0, y0, cw, ch) != (x, y, bw, bh):
-        attrs["clipped"] = True
-    reason = _ignore_reason(card, obj)
-    if reason is not None:
-        attrs["ignore_reason"] = reason
-        ledger.ignore()
-    else:
-        ledger.keep()
-    for key in ("occlusion", "truncation"):
-        if key in obj.fields:
-            attrs[key] = obj.fields[key]
-    if obj.source_id is not None:
-        attrs["source_id"] = obj.source_id
-    if obj.line is not None:
-        attrs["source_line"] = obj.line
-    ann: dict[str, Any] = {
-        "category_id": 1, "bbox": [x0, y0, cw, ch], "area": cw * ch,
-        "iscrowd": 1 if reason is not None else 0, "attributes": attrs,
-    }
-    if obj.keypoints is not None:
-        ann["keypoints"] = obj.keypoints
-        ann["num_keypoints"] = sum(1 for v in obj.keypoints[2::3] if v > 0)
-    return ann
+    degenerate = (cls > 0) & ((cw < 1) | (ch < 1))
+    clipped = (x0 != x) | (y0 != y) | (cw != bw) | (ch != bh)
+
+    # Don't-care reason, first match wins: the class, the source's iscrowd, then the card's rules.
+    reason = np.full(n, None, object)
+    for rule in reversed(rules):
+        # element-wise Python ==, in C: None never equals a rule's value
+        hit = np.asarray(cols.fields[rule["field"]], object) == rule["equals"]
+        reason[hit] = f"{rule['field']}={rule['equals']}"
+    reason[np.asarray(cols.fields["iscrowd"], object) == 1] = "iscrowd"  # 1 or True
+    for i in np.flatnonzero(cls == 2).tolist():
+        reason[i] = f"class:{cols.labels[i]}"
+    keep = (cls > 0) & ~degenerate
+
+    where = [im.annotation_file or im.file_name for im in images]
+    imgl = cols.image
+
+    def entries(rows: np.ndarray, detail) -> list[dict[str, Any]]:
+        out = []
+        for i in rows.tolist():
+            e = {"file": where[imgl[i]], "detail": detail(i)}
+            if cols.lines[i] is not None:
+                e["line"] = cols.lines[i]
+            if cols.source_ids[i] is not None:
+                e["source_id"] = cols.source_ids[i]
+            out.append(e)
+        return out
+
+    ledger.drop_many("non_person_class", entries(np.flatnonzero(cls == 0), cols.labels.__getitem__))
+    ledger.drop_many("degenerate_box", entries(
+        np.flatnonzero(degenerate),
+        lambda i: f"box [{x[i]:g}, {y[i]:g}, {bw[i]:g}, {bh[i]:g}] is under 1 px after clipping to {int(iw[i])}x{int(ih[i])}"))
+    n_ignored = int((keep & (reason != None)).sum())  # noqa: E711 (element-wise)
+    ledger.keep(int(keep.sum()) - n_ignored)
+    ledger.ignore(n_ignored)
+
+    out: list[dict[str, Any]] = []
+    x0l, y0l, cwl, chl = x0.tolist(), y0.tolist(), cw.tolist(), ch.tolist()
+    attr_cols = [(key, cols.fields[key]) for key in attribute_fields]
+    for i in np.flatnonzero(keep).tolist():
+        attrs: dict[str, Any] = {"source_class": cols.labels[i]}
+        if cols.pseudo[i]:
+            attrs["pseudo_box"] = True
+        if clipped[i]:
+            attrs["clipped"] = True
+        r = reason[i]
+        if r is not None:
+            attrs["ignore_reason"] = r
+        for key, col in attr_cols:
+            if col[i] is not None:
+                attrs[key] = col[i]
+        if cols.source_ids[i] is not None:
+            attrs["source_id"] = cols.source_ids[i]
+        if cols.lines[i] is not None:
+            attrs["source_line"] = cols.lines[i]
+        ann: dict[str, Any] = {"id": len(out) + 1, "image_id": int(img[i]) + 1, "category_id": 1,
+                               "bbox": [x0l[i], y0l[i], cwl[i], chl[i]], "area": cwl[i] * chl[i],
+                               "iscrowd": 0 if r is None else 1, "attributes": attrs}
+        kp = cols.keypoints[i]
+        if kp is not None:
+            ann["keypoints"] = kp
+            ann["num_keypoints"] = sum(1 for v in kp[2::3] if v > 0)
+        out.append(ann)
+    return out
 
 
 def write_result(result: ConversionResult, out: str | Path, report: str | Path | None = None) -> Path:

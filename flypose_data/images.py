@@ -20,6 +20,30 @@ def safe_relative(file_name: str) -> str | None:
     return PurePosixPath(*[p for p in parts if p != "."]).as_posix()
 
 
+class RootGuard:
+    """`inside` for many files under one root: folders are resolved once, files only when links."""
+
+    def __init__(self, root: Path):
+        self.root = root
+        self.real_root = os.path.realpath(root)
+        self._dirs: dict[str, bool] = {}
+
+    def allows(self, path: Path) -> bool:
+        parent = os.path.dirname(str(path))
+        ok = self._dirs.get(parent)
+        if ok is None:
+            ok = self._dirs[parent] = _under(os.path.realpath(parent), self.real_root)
+        if not ok:
+            return False
+        if os.path.islink(path):
+            return _under(os.path.realpath(path), self.real_root)
+        return True
+
+
+def _under(path: str, root: str) -> bool:
+    return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
+
+
 def inside(path: Path, root: Path) -> bool:
     """True when `path`, with symlinks resolved, lies under `root` (also resolved)."""
     try:

@@ -52,6 +52,20 @@ class Ledger:
         if self.strict and reason not in EXPECTED_DROP_REASONS:
             raise StrictModeError(_describe(entry) + " (--strict stops at the first problem)")
 
+    def drop_many(self, reason: str, entries: list[dict[str, Any]]) -> None:
+        """Record many drops of one reason at once; entries hold file and line/source_id (and detail)."""
+        if not entries:
+            return
+        n = len(entries)
+        self.read += n
+        self.dropped += n
+        self.dropped_by_reason[reason] += n
+        for e in entries:
+            e["reason"] = reason
+        self.drops.extend(entries)
+        if self.strict and reason not in EXPECTED_DROP_REASONS:
+            raise StrictModeError(_describe(entries[0]) + " (--strict stops at the first problem)")
+
     def image_problem(self, file: str, reason: str, detail: str | None = None) -> None:
         """A problem with an image rather than an object (missing, unreadable, size mismatch...)."""
         entry = {"file": file, "reason": reason}

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 
 @dataclass(slots=True)
 class SourceObject:
@@ -21,6 +23,19 @@ class SourceObject:
 
 
 @dataclass(slots=True)
+class ObjectTable:
+    """Many objects at once, as columns: what fast readers of line formats hand over."""
+
+    labels: list[str]
+    boxes: np.ndarray                # (n, 4) xywh, pixels (or fractions when the image is normalised)
+    lines: list[int]                 # 1-based line of each object
+    fields: dict[str, list] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+@dataclass(slots=True)
 class SourceImage:
     """One image: its path relative to the image root and what the annotation says of it."""
 
@@ -32,6 +47,17 @@ class SourceImage:
     source_id: Any = None
     fields: dict[str, Any] = field(default_factory=dict)  # per-image metadata from the source
     normalised: bool = False         # boxes are fractions of the image size (YOLO)
+    table: ObjectTable | None = None  # columnar objects (in addition to `objects`)
+
+    def refs(self) -> list[tuple[int | None, Any]]:
+        """(line, source_id) of every object, table rows included."""
+        out = [(o.line, o.source_id) for o in self.objects]
+        if self.table is not None:
+            out += [(ln, None) for ln in self.table.lines]
+        return out
+
+    def count(self) -> int:
+        return len(self.objects) + (len(self.table) if self.table is not None else 0)
 
 
 @dataclass
