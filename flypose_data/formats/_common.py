@@ -67,3 +67,28 @@ def background_images(layout: SourceLayout, index: dict[str, str], used: set[str
             continue
         out.append(SourceImage(file_name=rel, annotation_file=annotation_file))
     return out
+
+
+def find_image(index: dict[str, str], stem: str, layout: SourceLayout, used: set[str]) -> str:
+    """The image of a label file by its stem (marked used), or the name it would have."""
+    file_name = index.get(stem.lower())
+    if file_name is None:
+        return f"{stem}{layout.image_exts[0]}"
+    used.add(file_name)
+    return file_name
+
+
+def xml_detect(path: Path, accepts) -> bool:
+    """True when one of the first xml files at `path` parses and `accepts(root_element)`."""
+    import xml.etree.ElementTree as ET
+
+    path = Path(path)
+    files = [path] if path.is_file() else sorted(path.glob("**/*.xml"))[:3]
+    for f in files:
+        try:
+            root = ET.parse(f).getroot()
+        except (ET.ParseError, OSError):
+            continue
+        if accepts(root):
+            return True
+    return False

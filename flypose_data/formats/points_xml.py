@@ -13,25 +13,14 @@ from pathlib import Path
 
 from ..ledger import Ledger
 from ..source import SourceImage, SourceLayout, SourceObject
-from ._common import finite_floats, index_images
+from ._common import finite_floats, index_images, xml_detect
 from .voc_xml import _text, image_size, parse_xml
 
 NAME = "points_xml"
 
 
 def detect(path: Path) -> bool:
-    import xml.etree.ElementTree as ET
-
-    path = Path(path)
-    files = [path] if path.is_file() else sorted(path.glob("**/*.xml"))[:3]
-    for f in files:
-        try:
-            root = ET.parse(f).getroot()
-        except (ET.ParseError, OSError):
-            continue
-        if root.find("object/point") is not None:
-            return True
-    return False
+    return xml_detect(path, lambda root: root.find("object/point") is not None)
 
 
 def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[SourceImage]:

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..ledger import Ledger
 from ..source import ObjectTable, SourceImage, SourceLayout, SourceObject
-from ._common import background_images, finite_floats, index_images, read_text
+from ._common import background_images, find_image, finite_floats, index_images, read_text
 
 NAME = "visdrone_txt"
 
@@ -125,9 +125,6 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
         rel, stem = ann_path.name, ann_path.stem
         table = tables.get(i)
         objects = [] if table is not None else parse_file(texts[i], rel, ledger)
-        file_name = index.get(stem.lower())
-        if file_name is not None:
-            used.add(file_name)
-        yield SourceImage(file_name=file_name or f"{stem}{layout.image_exts[0]}",
+        yield SourceImage(file_name=find_image(index, stem, layout, used),
                           annotation_file=rel, objects=objects, table=table)
     yield from background_images(layout, index, used, annotation_file="")

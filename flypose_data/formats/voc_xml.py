@@ -13,22 +13,13 @@ from pathlib import Path
 
 from ..ledger import Ledger
 from ..source import SourceImage, SourceLayout, SourceObject
-from ._common import background_images, finite_floats, index_images
+from ._common import background_images, finite_floats, index_images, xml_detect
 
 NAME = "voc_xml"
 
 
 def detect(path: Path) -> bool:
-    path = Path(path)
-    files = [path] if path.is_file() else sorted(path.glob("**/*.xml"))[:3]
-    for f in files:
-        try:
-            root = ET.parse(f).getroot()
-        except (ET.ParseError, OSError):
-            continue
-        if root.tag == "annotation" and root.find("object/bndbox") is not None:
-            return True
-    return False
+    return xml_detect(path, lambda root: root.tag == "annotation" and root.find("object/bndbox") is not None)
 
 
 def _text(node, path: str) -> str | None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from ..ledger import Ledger
 from ..source import SourceImage, SourceLayout, SourceObject
-from ._common import background_images, finite_floats, index_images, read_text
+from ._common import background_images, find_image, finite_floats, index_images, read_text
 
 NAME = "yolo_txt"
 
@@ -56,9 +56,6 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
             label = names[cls] if cls < len(names) else str(cls)
             # Still normalised: (left, top, w, h) in [0, 1]; the converter scales by the image size.
             objects.append(SourceObject(label=label, bbox=(cx - w / 2, cy - h / 2, w, h), line=lineno))
-        file_name = index.get(stem.lower())
-        if file_name is not None:
-            used.add(file_name)
-        yield SourceImage(file_name=file_name or f"{stem}{layout.image_exts[0]}",
+        yield SourceImage(file_name=find_image(index, stem, layout, used),
                           annotation_file=rel, objects=objects, normalised=True)
     yield from background_images(layout, index, used, annotation_file="")
