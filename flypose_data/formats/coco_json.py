@@ -19,8 +19,8 @@ from ..source import SourceImage, SourceLayout, SourceObject
 NAME = "coco_json"
 
 # Annotation keys passed on to the card's ignore rules and the output attributes.
-FLAG_KEYS = ("iscrowd", "ignore", "uncertain", "logo", "in_dense_image", "difficult",
-             "occlusion", "truncation", "num_keypoints")
+FLAG_KEYS = frozenset(("iscrowd", "ignore", "uncertain", "logo", "in_dense_image", "difficult",
+                       "occlusion", "truncation", "num_keypoints"))
 IMAGE_STANDARD_KEYS = {"id", "file_name", "filename", "width", "height"}
 
 
@@ -37,9 +37,13 @@ def detect(path: Path) -> bool:
 
 
 def _valid_box(bbox) -> bool:
-    return (isinstance(bbox, (list, tuple)) and len(bbox) == 4
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                    for v in bbox))
+    """Four numbers, none NaN or infinite (their sum is finite exactly then; bools are refused)."""
+    if type(bbox) not in (list, tuple) or len(bbox) != 4 or any(type(v) is bool for v in bbox):
+        return False
+    try:
+        return math.isfinite(sum(bbox))
+    except TypeError:
+        return False
 
 
 def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[SourceImage]:
@@ -115,8 +119,8 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
                 ledger.drop(rel, "invalid_keypoints", source_id=aid,
                             detail="keypoints must be 51 finite numbers (17 x [x, y, v])")
                 continue
-        fields = {k: ann[k] for k in FLAG_KEYS if k in ann}
+        fields = {k: ann[k] for k in FLAG_KEYS.intersection(ann)}
         image.objects.append(SourceObject(
-            label=categories[cat], bbox=tuple(float(v) for v in bbox), source_id=aid,
-            fields=fields, keypoints=[float(v) for v in kpts] if kpts is not None else None))
+            label=categories[cat], bbox=tuple(map(float, bbox)), source_id=aid,
+            fields=fields, keypoints=list(map(float, kpts)) if kpts is not None else None))
     yield from images.values()
