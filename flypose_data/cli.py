@@ -284,6 +284,8 @@ def release_verify_cmd(path):
     v = verify_release(path)
     for p in v.problems:
         click.echo(f"  problem: {p}")
+    for n in v.notes:
+        click.echo(f"  note: {n}")
     click.echo(f"{path}: {'OK' if v.ok else 'FAILED'} ({v.files} files checked)")
     sys.exit(0 if v.ok else 1)
 

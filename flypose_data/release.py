@@ -15,7 +15,7 @@ import tempfile
 import zipfile
 from collections import Counter
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from string import Template
 from typing import Any, Iterator
@@ -416,6 +416,7 @@ class Verification:
     problems: list[str]
     files: int
     report: Report | None
+    notes: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -424,6 +425,7 @@ class Verification:
 
 def verify_release(path: str | Path) -> Verification:
     problems: list[str] = []
+    notes: list[str] = []
     report = None
     with opened_release(path) as folder:
         sums = folder / "SHA256SUMS"
@@ -453,21 +455,28 @@ def verify_release(path: str | Path) -> Verification:
             report = validate(coco, Report("annotations.json"), images_root=folder / "images")
             if report.errors:
                 problems.append(f"annotations.json: validate found {report.errors} error(s)")
-            problems += _check_croissant(folder, coco)
+            if _croissant_available():
+                problems += _check_croissant(folder, coco)
+            else:
+                notes.append("croissant.json not loaded: install mlcroissant (pip install 'flypose-data[release]')")
         else:
             problems.append("annotations.json is missing")
-    return Verification(problems=problems, files=len(present), report=report)
+    return Verification(problems=problems, files=len(present), report=report, notes=notes)
+
+
+def _croissant_available() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("mlcroissant") is not None
 
 
 def _check_croissant(folder: Path, coco: dict) -> list[str]:
     """Croissant metadata loads with mlcroissant (when installed) and yields one record per image."""
     if not (folder / "croissant.json").is_file():
         return ["croissant.json is missing"]
-    try:
-        import mlcroissant as mlc
-    except ImportError:
-        return []
     import logging
+
+    import mlcroissant as mlc
 
     logging.getLogger("absl").setLevel(logging.ERROR)
     try:
