@@ -9,7 +9,7 @@ from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import orjson
 
@@ -20,8 +20,6 @@ from .io import atomic_write_bytes, dumps_json, gc_paused, read_json, sha256_byt
 from .keypoints import PERSON_CATEGORY
 from .recipe import Recipe, SourceSpec, SplitSpec, load_recipe
 from .stats import compute_stats
-
-Progress = Callable[[str], None]
 
 
 @dataclass
@@ -73,8 +71,8 @@ def _fingerprint(spec: SourceSpec, split: SplitSpec) -> str:
     return h.hexdigest()
 
 
-def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict, strict: bool,
-               log: Progress) -> tuple[dict, dict, bool]:
+def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict,
+               strict: bool) -> tuple[dict, dict, bool]:
     """The converted COCO dict and its accounting summary, reused when its inputs have not changed."""
     key = f"{spec.name}:{split.split}"
     path = out_dir / "converted" / spec.name / f"{split.split}.json"
@@ -87,9 +85,7 @@ def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict, s
                 f"{path} was changed since the last build (its sha256 differs from the build index); "
                 "delete it to convert again, or restore it")
         if entry["fingerprint"] == fp and report_path.exists() and "summary" in entry:
-            log(f"reuse    {key}  ({path.relative_to(out_dir)})")
             return read_json(path), entry["summary"], True
-    log(f"convert  {key}")
     result = convert(spec.card, split.path, split=split.split, images_root=split.images_root,
                      annotations=split.annotations, strict=strict,
                      point_box_size=spec.point_box_size)
@@ -161,10 +157,10 @@ def real_path(roots: dict[str, Path], file_name: str) -> str:
     return os.path.join(str(roots[prefix]), rel)
 
 
-def _hash_images(paths: list[Path]) -> list[str]:
+def _hash_images(paths: list[Path], progress: bool = False) -> list[str]:
     workers = max(1, min(8, os.cpu_count() or 1))
     with ThreadPoolExecutor(workers) as pool:  # hashlib releases the GIL on large buffers
-        return list(pool.map(sha256_file, paths))
+        return list(_bar(pool.map(sha256_file, paths), progress, "hash images"))
 
 
 def merge(parts: list[tuple[str, str, dict, Path]], role: str, repeats: dict[str, int],
@@ -252,17 +248,25 @@ def _check_leakage(set_images: dict[str, list[dict]], roles: dict[str, str], roo
 
 
 def build(recipe_path: str | Path, out_dir: str | Path, *, link: bool = False, copy: bool = False,
-          hash_images: bool = False, strict: bool = False, log: Progress | None = None) -> BuildResult:
-    """Run a recipe. Everything is checked before any output set is written."""
+          hash_images: bool = False, strict: bool = False, progress: bool = False) -> BuildResult:
+    """Run a recipe. Everything is checked before any output set is written.
+
+    `progress` shows a bar per stage on stderr (the CLI turns it on for a terminal).
+    """
     if link and copy:
         raise FlyposeError("choose one of --link and --copy")
     with gc_paused():
-        return _build(Path(recipe_path), Path(out_dir), link, copy, hash_images, strict,
-                      log or (lambda msg: None))
+        return _build(Path(recipe_path), Path(out_dir), link, copy, hash_images, strict, progress)
+
+
+def _bar(items, progress: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(items, desc=desc, disable=not progress, leave=False, unit="")
 
 
 def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images: bool,
-           strict: bool, log: Progress) -> BuildResult:
+           strict: bool, progress: bool) -> BuildResult:
     recipe = load_recipe(recipe_path)
     index_path = out_dir / "converted" / "index.json"
     index = read_json(index_path) if index_path.exists() else {}
@@ -272,9 +276,11 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     summaries: dict[str, dict] = {}
     filter_counts: dict[str, dict] = {}
     reused, fresh = [], []
-    for source, split in sorted(uses):
+    bar = _bar(sorted(uses), progress, "convert")
+    for source, split in bar:
+        bar.set_postfix_str(f"{source}:{split}")
         spec = recipe.sources[source]
-        coco, summary, was_reused = _converted(spec, spec.splits[split], out_dir, index, strict, log)
+        coco, summary, was_reused = _converted(spec, spec.splits[split], out_dir, index, strict)
         (reused if was_reused else fresh).append(f"{source}:{split}")
         coco, counts = apply_filters(coco, spec.filters)
         converted[(source, split)] = coco
@@ -307,8 +313,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     duplicates: dict[str, list[list[str]]] = {}
     if hash_images:
         paths = sorted({real_path(set_roots[n], im["file_name"]) for n in set_images for im in set_images[n]})
-        log(f"hashing  {len(paths)} images")
-        hashes = dict(zip(paths, _hash_images([Path(p) for p in paths])))
+        hashes = dict(zip(paths, _hash_images([Path(p) for p in paths], progress)))
         for n, images in set_images.items():
             by_hash: dict[str, list[str]] = {}
             for im in images:

@@ -112,13 +112,6 @@ def convert_cmd(ctx, dataset, source, output, split, images_root, annotations_gl
     _print_conversion(result, output, report_path, quiet)
 
 
-def _progress(quiet: bool):
-    """Messages on a terminal, nothing when piped or --quiet."""
-    if quiet or not sys.stderr.isatty():
-        return None
-    return lambda msg: click.echo(msg, err=True)
-
-
 @main.command("build")
 @click.argument("recipe", type=click.Path(path_type=Path))
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path), help="Output folder.")
@@ -133,7 +126,7 @@ def build_cmd(recipe, out_dir, link, copy, hash_images, strict, quiet):
     from .stats import format_table
 
     result = build(recipe, out_dir, link=link, copy=copy, hash_images=hash_images, strict=strict,
-                   log=_progress(quiet))
+                   progress=not quiet and sys.stderr.isatty())
     if quiet:
         return
     for name, rows in result.stats.items():

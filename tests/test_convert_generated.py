@@ -13,6 +13,7 @@ from flypose_data.errors import FlyposeError
 from flypose_data.generic import generic_card
 
 from .conftest import write_image
+from .test_convert_real import load_in_pycocotools
 
 
 def coco_file(path: Path, images, annotations, categories, key="annotations", name_key="file_name"):
@@ -43,6 +44,7 @@ def test_tinyperson_flags_become_crowd(tmp_path):
     assert out[3]["attributes"]["ignore_reason"] == "uncertain=True"
     assert (result.ledger.kept, result.ledger.ignored) == (1, 4)
     assert {im["file_name"] for im in result.coco["images"]} == {"labeled_images/a.jpg", "labeled_images/b.jpg"}
+    assert len(load_in_pycocotools(result.coco, tmp_path).getAnnIds(iscrowd=False)) == 1
 
 
 def voc_xml(objects, size=(4000, 3000), filename="x.JPG"):
@@ -71,6 +73,7 @@ def test_heridal_voc_with_upper_case_jpg(tmp_path):
     clipped = [a for a in result.coco["annotations"] if a["attributes"].get("clipped")]
     assert len(clipped) == 1
     assert result.ledger.dropped_by_reason == {"non_person_class": 1}
+    load_in_pycocotools(result.coco, tmp_path)
 
 
 def test_okutama_scales_groups_and_drops_lost(tmp_path):
@@ -94,6 +97,7 @@ def test_okutama_scales_groups_and_drops_lost(tmp_path):
     first = [a for a in result.coco["annotations"] if a["image_id"] == imgs["1.1.1/0.jpg"]]
     assert first[0]["bbox"] == pytest.approx([100, 200, 50, 100])
     assert first[1]["attributes"]["occlusion"] == 1
+    load_in_pycocotools(result.coco, tmp_path)
 
 
 def test_dronergbt_refuses_without_box_size(tmp_path):
@@ -111,6 +115,7 @@ def test_dronergbt_refuses_without_box_size(tmp_path):
     assert result.coco["images"][0]["file_name"] == "1.jpg"
     assert anns[0]["bbox"] == [95.0, 45.0, 10.0, 10.0] and anns[0]["attributes"]["pseudo_box"]
     assert anns[1]["bbox"] == [0.0, 0.0, 7.0, 8.0]  # clipped at the border
+    load_in_pycocotools(result.coco, tmp_path)
 
 
 @pytest.mark.parametrize("card_name,ann_rel,img_dir", [
@@ -136,6 +141,7 @@ def test_coco_family_cards(tmp_path, card_name, ann_rel, img_dir):
     assert result.layout.images_root == root / img_dir
     if load_card(card_name).data.get("pose"):
         assert result.coco["annotations"][0]["num_keypoints"] == 17
+    load_in_pycocotools(result.coco, tmp_path)
 
 
 def test_generic_coco_voc_yolo(tmp_path):
