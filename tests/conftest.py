@@ -25,14 +25,21 @@ def write_image(path: Path, width: int, height: int, channels: int = 3) -> Path:
     return path
 
 
+def lay_out(labels: list[Path], label_dir: Path, image_dir: Path, ext: str, size: tuple[int, int],
+            channels: int = 3) -> list[str]:
+    """Copy real label files into `label_dir` and write a blank image of `size` for each; the stems."""
+    label_dir.mkdir(parents=True, exist_ok=True)
+    for f in labels:
+        shutil.copy(f, label_dir / f.name)
+        write_image(image_dir / f"{f.stem}{ext}", *size, channels=channels)
+    return [f.stem for f in labels]
+
+
 @pytest.fixture
 def visdrone_split(tmp_path: Path) -> Path:
     """The three real VisDrone label files in their native split layout, with 1920x1080 JPEGs."""
     root = tmp_path / "VisDrone2019-DET-val"
-    (root / "annotations").mkdir(parents=True)
-    for txt in sorted((DATA / "visdrone").glob("*.txt")):
-        shutil.copy(txt, root / "annotations" / txt.name)
-        write_image(root / "images" / f"{txt.stem}.jpg", 1920, 1080)
+    lay_out(sorted((DATA / "visdrone").glob("*.txt")), root / "annotations", root / "images", ".jpg", (1920, 1080))
     return root
 
 
@@ -49,12 +56,8 @@ def hit_uav_json(tmp_path: Path) -> Path:
 @pytest.fixture
 def hit_uav_xml(tmp_path: Path) -> Path:
     root = tmp_path / "normal_xml"
-    (root / "Annotations").mkdir(parents=True)
-    stems = []
-    for xml in sorted((DATA / "hit_uav/normal_xml").glob("*.xml")):
-        shutil.copy(xml, root / "Annotations" / xml.name)
-        write_image(root / "JPEGImages" / f"{xml.stem}.jpg", 640, 512, channels=1)
-        stems.append(xml.stem)
+    stems = lay_out(sorted((DATA / "hit_uav/normal_xml").glob("*.xml")), root / "Annotations", root / "JPEGImages",
+                    ".jpg", (640, 512), channels=1)
     (root / "ImageSets/Main").mkdir(parents=True)
     (root / "ImageSets/Main/val.txt").write_text("\n".join(stems) + "\n")
     return root
@@ -63,8 +66,5 @@ def hit_uav_xml(tmp_path: Path) -> Path:
 @pytest.fixture
 def manipal_split(tmp_path: Path) -> Path:
     root = tmp_path / "manipal_test"
-    (root / "Test Labels").mkdir(parents=True)
-    for txt in sorted((DATA / "manipal_uav").glob("*.txt")):
-        shutil.copy(txt, root / "Test Labels" / txt.name)
-        write_image(root / "Test Samples" / f"{txt.stem}.png", 1280, 720)
+    lay_out(sorted((DATA / "manipal_uav").glob("*.txt")), root / "Test Labels", root / "Test Samples", ".png", (1280, 720))
     return root
