@@ -116,16 +116,26 @@ def _image_ok(im) -> bool:
             and type(im.get("attributes", {})) is dict)
 
 
+def _numbers(values: list) -> bool:
+    """A list of finite numbers: summing raises on non-numbers, and the sum of finite numbers is
+    finite (inf - inf is NaN). One C loop instead of a check per element; JSON true/false would
+    pass as 1/0 here."""
+    try:
+        return math.isfinite(sum(values))
+    except TypeError:
+        return False
+
+
 def _ann_ok(a) -> bool:
     if type(a) is not dict:
         return False
     b = a.get("bbox")
     k = a.get("keypoints")
     return (_is_int(a.get("id")) and _is_int(a.get("image_id")) and _is_int(a.get("category_id"))
-            and type(b) is list and len(b) == 4 and all(_is_num(v) for v in b)
+            and type(b) is list and len(b) == 4 and _numbers(b)
             and _is_num(a.get("area")) and a["area"] >= 0 and a.get("iscrowd") in (0, 1)
             and type(a.get("iscrowd")) is int
-            and (k is None or (type(k) is list and all(_is_num(v) for v in k)))
+            and (k is None or (type(k) is list and _numbers(k)))
             and ("num_keypoints" not in a or (_is_int(a["num_keypoints"]) and a["num_keypoints"] >= 0))
             and type(a.get("attributes", {})) is dict)
 
