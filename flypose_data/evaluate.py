@@ -106,13 +106,17 @@ def _load(obj: Any, what: str) -> Any:
     return obj
 
 
-def prepare_gt(gt: dict, source: str = "ground truth") -> tuple[dict, list[str]]:
-    """A copy of `gt` that COCOeval accepts: `area` and `iscrowd` filled in where missing."""
+def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False) -> tuple[dict, list[str]]:
+    """`gt` as COCOeval accepts it: `area` and `iscrowd` filled in where missing.
+
+    The caller's dicts are copied unless `owned` (loaded here from a file: no one else holds them).
+    """
     warnings = []
     anns = []
     missing_area = missing_crowd = 0
     for a in gt.get("annotations", []):
-        a = dict(a)
+        if not owned:
+            a = dict(a)
         if "area" not in a:
             a["area"] = float(a["bbox"][2] * a["bbox"][3])
             missing_area += 1
@@ -137,8 +141,12 @@ def _all_finite(values: list) -> bool:
         return False
 
 
-def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, source: str = "results") -> list[dict]:
-    """Validate a COCO results list; errors name the result index and what is wrong."""
+def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, source: str = "results",
+                  owned: bool = False) -> list[dict]:
+    """Validate a COCO results list; errors name the result index and what is wrong.
+
+    The engine numbers results in place, so the caller's dicts are copied unless `owned`.
+    """
     if isinstance(results, dict) and "images" in results:
         raise FlyposeError(f"{source}: this is a COCO dataset, not a results list; results are a json "
                            "array of {image_id, category_id, bbox|keypoints, score}")
@@ -175,7 +183,11 @@ def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, sourc
                                    f"({n_keypoints} x [x, y, score]), got {got}")
             if not _all_finite(k):
                 raise FlyposeError(f"{where}: keypoints hold a non-finite or non-numeric value")
-        out.append({**r, "category_id": r.get("category_id", 1)})
+        if owned:
+            r.setdefault("category_id", 1)
+            out.append(r)
+        else:
+            out.append({**r, "category_id": r.get("category_id", 1)})
     return out
 
 
@@ -283,13 +295,10 @@ def _engine(gt: dict, results: list[dict], iou_type: str, max_dets: list[int],
         ev.accumulate()
     matches: dict[int, int] = {}
     if iou_type == "keypoints":
-        all_rng = list(area_ranges["all"])
-        for e in ev.eval_imgs:
-            if not e or list(e["aRng"]) != all_rng or e["maxDet"] != max_dets[-1]:
-                continue
-            for dt_id, gt_id in zip(e["dtIds"], np.asarray(e["dtMatches"])[0]):
-                if gt_id > 0:
-                    matches[int(dt_id) - 1] = int(gt_id)  # loadRes numbers results 1..N in input order
+        # pairs at threshold 0.5 (area 'all', last cap): the same as pycocotools' dtMatches[0]
+        # (tests/test_evaluate.py checks), and far cheaper than converting eval_imgs
+        for dt_id, gt_id in ev.image_diagnostics(iou_thr=0.5)["dt_match"].items():
+            matches[int(dt_id) - 1] = int(gt_id)  # loadRes numbers results 1..N in input order
     return EngineRun(np.asarray(ev.eval["precision"]), np.asarray(ev.eval["recall"]),
                      np.asarray(ev.params.iouThrs), np.asarray(ev.params.recThrs), matches)
 
@@ -381,9 +390,10 @@ def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = 
         raise FlyposeError(f"--type {iou_type!r}: choose bbox or keypoints")
     gt_src = str(gt) if isinstance(gt, (str, Path)) else "ground truth"
     res_src = str(results) if isinstance(results, (str, Path)) else "results"
-    gt_data, warnings = prepare_gt(_load(gt, "gt"), gt_src)
+    gt_data, warnings = prepare_gt(_load(gt, "gt"), gt_src, owned=isinstance(gt, (str, Path)))
     n_kpts = len(gt_data["categories"][0].get("keypoints") or KEYPOINT_NAMES)
-    dets = check_results(_load(results, "results"), gt_data, iou_type, n_kpts, res_src)
+    dets = check_results(_load(results, "results"), gt_data, iou_type, n_kpts, res_src,
+                         owned=isinstance(results, (str, Path)))
     caps = parse_max_dets(max_dets, gt_data, iou_type)
     ranges = parse_area_ranges(area_ranges)
     kpt_sigmas = parse_sigmas(sigmas, n_kpts) if iou_type == "keypoints" else None

@@ -247,11 +247,13 @@ def test_eval_table_weights_by_images(tmp_path):
     assert res.exit_code == 2 and "results file 'missing.json' of set 'b' not found" in res.output
 
 
-def test_per_keypoint_pairs_are_pycocotools_matches():
-    gt = person_set(25, 6.0, seed=12, keypoints=True)
+@pytest.mark.parametrize("caps", [None, "auto"])
+def test_per_keypoint_pairs_are_pycocotools_matches(caps):
+    gt = person_set(25, (10, 40), seed=12, keypoints=True)
     dets = detections(gt, seed=12, keypoints=True)
-    ours = evaluate(gt, dets, "keypoints").per_keypoint
-    ref = reference(gt, dets, "keypoints")
+    result = evaluate(gt, dets, "keypoints", max_dets=caps)
+    ours = result.per_keypoint
+    ref = reference(gt, dets, "keypoints", max_dets=result.max_dets)
     anns = {a["id"]: a for a in gt["annotations"]}
     res = ref.cocoDt.anns
     var = (2 * np.asarray(OKS_SIGMAS)) ** 2
