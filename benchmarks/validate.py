@@ -36,20 +36,29 @@ def main() -> None:
         n_ann = len(data["annotations"])
         del data
         gc.collect()
-        best_parse = best_validate = float("inf")
+        best_parse = best_parse_nogc = best_validate = float("inf")
         for _ in range(3):
             gc.collect()
             t = time.perf_counter()
             orjson.loads(path.read_bytes())
             best_parse = min(best_parse, time.perf_counter() - t)
             gc.collect()
+            gc.disable()
+            t = time.perf_counter()
+            orjson.loads(path.read_bytes())
+            best_parse_nogc = min(best_parse_nogc, time.perf_counter() - t)
+            gc.enable()
+            gc.collect()
             t = time.perf_counter()
             report, _ = validate_file(path)
             best_validate = min(best_validate, time.perf_counter() - t)
         size = path.stat().st_size / 1e6
     print(f"file: {args.images} images, {n_ann} annotations, {size:.0f} MB")
-    print(f"orjson parse (read + loads, GC on) : {best_parse:6.2f} s")
-    print(f"validate (parse + all checks)      : {best_validate:6.2f} s   ratio {best_validate / best_parse:.2f}x (target <= 2x)")
+    print(f"orjson parse (read + loads, GC on)     : {best_parse:6.2f} s")
+    print(f"orjson parse (read + loads, GC paused) : {best_parse_nogc:6.2f} s")
+    print(f"validate (parse + all checks)          : {best_validate:6.2f} s   "
+          f"ratio {best_validate / best_parse:.2f}x to the GC-on parse (target <= 2x), "
+          f"{best_validate / best_parse_nogc:.2f}x to the GC-paused parse")
     print(f"findings: {len(report.findings)} ({report.counts})")
     print(f"peak RSS: {peak_rss_mb():.0f} MiB")
 
