@@ -14,7 +14,7 @@ from typing import Any
 import orjson
 
 from . import __version__
-from .convert import convert, resolve_layout, write_result
+from .convert import AREA_RULE, convert, resolve_layout, write_result
 from .errors import FlyposeError
 from .io import atomic_write_bytes, dumps_json, gc_paused, read_json, sha256_bytes, sha256_file, write_json
 from .keypoints import PERSON_CATEGORY
@@ -212,7 +212,7 @@ def merge(parts: list[tuple[str, str, dict, Path]], role: str, repeats: dict[str
     coco = {
         "info": {"description": f"flypose-data merged set {set_name!r}",
                  "flypose": {"tool_version": __version__, "set": set_name, "role": role,
-                             "area_rule": "area = w * h of the box after clipping to the image (no masks)"}},
+                             "area_rule": AREA_RULE}},
         "licenses": [],
         "categories": [PERSON_CATEGORY],
         "images": images,

@@ -16,7 +16,8 @@ from .cards import DatasetCard
 from .errors import FlyposeError
 from .formats import get_reader
 from .images import RootGuard, decode_many, header_size, safe_relative
-from .io import dumps_json, gc_paused, read_text_lines, write_json
+from .coco import save_coco
+from .io import gc_paused, read_text_lines, write_json
 from .keypoints import PERSON_CATEGORY
 from .ledger import Ledger
 from .source import SourceImage, SourceLayout, SourceObject
@@ -389,13 +390,9 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
 def write_result(result: ConversionResult, out: str | Path, report: str | Path | None = None) -> Path:
     """Write the COCO file and its report (default OUT.report.json), each atomically."""
     out = Path(out)
-    write_json(out, result.coco)
+    save_coco(result.coco, out)
     report_path = Path(report) if report else out.with_name(out.name.removesuffix(".json") + ".report.json")
     rep = result.report()
     rep["output"] = out.name
     write_json(report_path, rep, indent=True)
     return report_path
-
-
-def coco_bytes(result: ConversionResult) -> bytes:
-    return dumps_json(result.coco)

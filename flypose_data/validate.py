@@ -18,7 +18,8 @@ import orjson
 
 from .errors import FlyposeError
 from .images import decode_check, header_size, inside, safe_relative
-from .io import gc_paused, write_json
+from .coco import save_coco
+from .io import gc_paused
 from .keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
 from .schema import schema_errors
 
@@ -459,7 +460,7 @@ def write_fixed(data: dict, source: Path, out: Path) -> dict[str, int]:
     if out.resolve() == source.resolve():
         raise FlyposeError(f"--fix {out}: refusing to write over the input; name a new file")
     fixed, changed = fix(data)
-    write_json(out, fixed)
+    save_coco(fixed, out)
     return changed
 
 

@@ -29,10 +29,6 @@ def finite_floats(tokens: list[str]) -> list[float] | None:
     return values
 
 
-def rel_posix(path: Path, root: Path) -> str:
-    return path.relative_to(root).as_posix()
-
-
 def index_images(root: Path, exts: tuple[str, ...]) -> dict[str, str]:
     """Map lower-cased stem (with sub-folder) -> relative POSIX path, for the images under root.
 
