@@ -245,6 +245,12 @@ def _drop_all(ledger: Ledger, image: SourceImage, reason: str) -> None:
         ledger.drop(image.annotation_file or image.file_name, reason, line=line, source_id=source_id)
 
 
+def _point_box(point: tuple[float, float], size: float | None) -> tuple[float, float, float, float]:
+    """An explicit pseudo box of side `size` centred on a point label."""
+    s = float(size)
+    return (point[0] - s / 2, point[1] - s / 2, s, s)
+
+
 class _Columns:
     """Every object of a split as columns, in image order then source order."""
 
@@ -262,24 +268,21 @@ class _Columns:
         self.fields: dict[str, list] = {k: [] for k in field_names}
 
     def add_objects(self, k: int, objects: list[SourceObject], point_box_size: float | None) -> None:
-        for o in objects:
-            if o.bbox is None:  # a point: an explicit pseudo box around it
-                s = float(point_box_size)
-                box = (o.point[0] - s / 2, o.point[1] - s / 2, s, s)
-            else:
-                box = o.bbox
-            self.image.append(k)
-            self.labels.append(o.label)
-            self.x.append(box[0])
-            self.y.append(box[1])
-            self.w.append(box[2])
-            self.h.append(box[3])
-            self.lines.append(o.line)
-            self.source_ids.append(o.source_id)
-            self.pseudo.append(o.bbox is None)
-            self.keypoints.append(o.keypoints)
-            for key, col in self.fields.items():
-                col.append(o.fields.get(key))
+        if not objects:
+            return
+        boxes = [o.bbox if o.bbox is not None else _point_box(o.point, point_box_size) for o in objects]
+        self.image.extend([k] * len(objects))
+        self.labels.extend([o.label for o in objects])
+        self.x.extend([b[0] for b in boxes])
+        self.y.extend([b[1] for b in boxes])
+        self.w.extend([b[2] for b in boxes])
+        self.h.extend([b[3] for b in boxes])
+        self.lines.extend([o.line for o in objects])
+        self.source_ids.extend([o.source_id for o in objects])
+        self.pseudo.extend([o.bbox is None for o in objects])
+        self.keypoints.extend([o.keypoints for o in objects])
+        for key, col in self.fields.items():
+            col.extend([o.fields.get(key) for o in objects])
 
     def add_table(self, k: int, t) -> None:
         n = len(t)
