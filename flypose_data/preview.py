@@ -10,7 +10,7 @@ import numpy as np
 from .augment import TopDownAffine, apply_to_annotations, load_preset
 from .coco import load_coco
 from .errors import FlyposeError
-from .images import inside, safe_relative
+from .images import safe_relative
 from .render import draw_annotations, fit_tile, grid, label, write_png
 
 POSE_TILE = (192, 256)
@@ -18,10 +18,12 @@ DETECTION_TILE = (320, 240)
 
 
 def _read(root: Path, file_name: str) -> np.ndarray:
+    # The name must stay under the root; symlinks in the root are followed (a `build --link` tree
+    # is made of them), as a training job pointed at that folder would.
     rel = safe_relative(file_name)
-    path = root / rel if rel else None
-    if path is None or not inside(path, root):
-        raise FlyposeError(f"image {file_name!r} is outside the images root {root}; refused")
+    if rel is None:
+        raise FlyposeError(f"image {file_name!r} is absolute or climbs out of the images root {root}; refused")
+    path = root / rel
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise FlyposeError(f"{path}: image not found or unreadable (check --images-root)")

@@ -233,4 +233,4 @@ def test_augment_preview_cli(tmp_path):
     (tmp_path / "d.json").write_text(json.dumps(coco))
     res = CliRunner().invoke(main, ["augment-preview", str(tmp_path / "d.json"), "--images-root", str(tmp_path),
                                     "-o", str(tmp_path / "x.png")])
-    assert res.exit_code == 2 and "outside the images root" in res.output
+    assert res.exit_code == 2 and "climbs out of the images root" in res.output
