@@ -216,9 +216,15 @@ def parse_max_dets(value: str | Sequence[int] | None, gt: dict, iou_type: str) -
     return sorted(caps)
 
 
-def parse_area_ranges(value: str | dict | None) -> dict[str, tuple[float, float]]:
-    """'coco' (default), 'tiny' (COCO plus TinyPerson's), or a YAML/JSON file {label: [min, max]} in px^2."""
+def parse_area_ranges(value: str | dict | None, iou_type: str = "bbox") -> dict[str, tuple[float, float]]:
+    """'coco' (default), 'tiny' (COCO plus TinyPerson's), or a YAML/JSON file {label: [min, max]} in px^2.
+
+    For keypoints the COCO ranges are pycocotools' keypoint ones (no 'small': persons that small
+    carry no keypoint stats, and each extra range costs a full pass of the engine).
+    """
     ranges = dict(COCO_AREA_RANGES)
+    if iou_type == "keypoints":
+        del ranges["small"]
     if value in (None, "coco"):
         return ranges
     if value == "tiny":
@@ -395,7 +401,7 @@ def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = 
     dets = check_results(_load(results, "results"), gt_data, iou_type, n_kpts, res_src,
                          owned=isinstance(results, (str, Path)))
     caps = parse_max_dets(max_dets, gt_data, iou_type)
-    ranges = parse_area_ranges(area_ranges)
+    ranges = parse_area_ranges(area_ranges, iou_type)
     kpt_sigmas = parse_sigmas(sigmas, n_kpts) if iou_type == "keypoints" else None
     if not gt_data["images"]:
         raise FlyposeError(f"{gt_src}: the ground truth has no images")
