@@ -22,6 +22,12 @@ class Group(click.Group):
                 raise
             click.echo(f"error: {exc}", err=True)
             sys.exit(exc.exit_code)
+        except OSError as exc:  # a file we could not read or write: name it, no traceback
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            where = exc.filename or ""
+            click.echo(f"error: {where}{': ' if where else ''}{exc.strerror or exc}", err=True)
+            sys.exit(2)
 
 
 @click.group(cls=Group)

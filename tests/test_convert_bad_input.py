@@ -206,3 +206,10 @@ def test_cli_convert_list_help_and_run(tmp_path, visdrone_split):
     res = runner.invoke(main, ["convert", "generic", "--format", "voc", "--person-class", "p",
                                str(tmp_path), "-o", str(out)])
     assert res.exit_code == 2 and "no annotation files" in res.output
+
+
+def test_cli_os_errors_are_one_line(tmp_path, visdrone_split):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    res = CliRunner().invoke(main, ["convert", "visdrone", str(visdrone_split), "-o", str(blocker / "out.json")])
+    assert res.exit_code == 2 and res.output.startswith("error: ") and "Traceback" not in res.output
