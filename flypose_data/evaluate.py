@@ -141,8 +141,8 @@ def _all_finite(values: list) -> bool:
         return False
 
 
-def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, source: str = "results",
-                  owned: bool = False) -> list[dict]:
+def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_keypoints: int,
+                  source: str = "results", owned: bool = False) -> list[dict]:
     """Validate a COCO results list; errors name the result index and what is wrong.
 
     The engine numbers results in place, so the caller's dicts are copied unless `owned`.
@@ -152,8 +152,6 @@ def check_results(results: Any, gt: dict, iou_type: str, n_keypoints: int, sourc
                            "array of {image_id, category_id, bbox|keypoints, score}")
     if not isinstance(results, list):
         raise FlyposeError(f"{source}: expected a COCO results list (a json array of detections)")
-    image_ids = {im["id"] for im in gt["images"]}
-    cat_ids = {c["id"] for c in gt["categories"]}
     out = []
     for i, r in enumerate(results):
         where = f"{source}[{i}]"
@@ -278,16 +276,62 @@ class EngineRun:
     matches: dict[int, int]      # detection index (0-based, input order) -> GT annotation id
 
 
-def _engine(gt: dict, results: list[dict], iou_type: str, max_dets: list[int],
-            area_ranges: dict[str, tuple[float, float]], sigmas: list[float] | None,
-            image_ids: list[int] | None = None) -> EngineRun:
-    """hotcoco's COCOeval (Rust, pycocotools-exact: see the parity suite) with our parameters."""
-    from hotcoco import COCO, COCOeval
+@dataclass
+class _Loaded:
+    """Ground truth and results inside the engine, plus the few columns the extras need.
+
+    The Python dicts are not kept: on a dense keypoint set they are most of the memory.
+    """
+
+    coco_gt: Any
+    coco_dt: Any
+    images: list[dict]
+    gt_row: dict[int, int]            # annotation id -> row of the arrays below
+    gt_image: np.ndarray
+    gt_area: np.ndarray
+    gt_crowd: np.ndarray
+    gt_nkpt: np.ndarray
+    gt_kp: np.ndarray | None          # [n, K, 3]
+    dt_image: np.ndarray
+    dt_kp: np.ndarray | None          # [n, K, 3], in input order
+
+
+def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
+    """The ground truth into the engine and into columns (results come next, see _add_results)."""
+    from hotcoco import COCO
 
     with contextlib.redirect_stdout(io.StringIO()):
         coco_gt = COCO(gt)
-        coco_dt = coco_gt.loadRes(results)
-        ev = COCOeval(coco_gt, coco_dt, iou_type)
+    anns = gt["annotations"]
+    n = len(anns)
+    return _Loaded(
+        coco_gt=coco_gt, coco_dt=None, images=gt["images"],
+        gt_row={a["id"]: i for i, a in enumerate(anns)},
+        gt_image=np.fromiter((a["image_id"] for a in anns), np.int64, n),
+        gt_area=np.fromiter((a["area"] for a in anns), np.float64, n),
+        gt_crowd=np.fromiter((a.get("iscrowd", 0) for a in anns), np.int8, n),
+        gt_nkpt=np.fromiter((a.get("num_keypoints", 0) for a in anns), np.int64, n),
+        gt_kp=(_keypoint_matrix([a if a.get("keypoints") else {"keypoints": [0] * 3 * k} for a in anns], k)
+               if iou_type == "keypoints" else None),
+        dt_image=np.zeros(0, np.int64), dt_kp=None)
+
+
+def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int) -> None:
+    if results:
+        with contextlib.redirect_stdout(io.StringIO()):
+            loaded.coco_dt = loaded.coco_gt.loadRes(results)
+    loaded.dt_image = np.fromiter((r["image_id"] for r in results), np.int64, len(results))
+    loaded.dt_kp = _keypoint_matrix(results, k) if iou_type == "keypoints" else None
+
+
+def _run_engine(loaded: _Loaded, iou_type: str, max_dets: list[int],
+                area_ranges: dict[str, tuple[float, float]], sigmas: list[float] | None,
+                image_ids: list[int] | None = None) -> EngineRun:
+    """hotcoco's COCOeval (Rust, pycocotools-exact: see the parity suite) with our parameters."""
+    from hotcoco import COCOeval
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        ev = COCOeval(loaded.coco_gt, loaded.coco_dt, iou_type)
         params = ev.params
         params.maxDets = list(max_dets)
         params.areaRng = [list(v) for v in area_ranges.values()]
@@ -358,18 +402,17 @@ def _keypoint_matrix(records: list[dict], k: int) -> np.ndarray:
                        len(records) * 3 * k).reshape(len(records), k, 3)
 
 
-def _per_keypoint(matches: dict[int, int], gt_by_id: dict[int, dict], dets: list[dict],
-                  sigmas: list[float]) -> dict:
+def _per_keypoint(matches: dict[int, int], loaded: _Loaded, sigmas: list[float]) -> dict:
     """Mean OKS term per keypoint over pairs matched at OKS 0.5 (area all, last cap), GT v > 0."""
     k = len(sigmas)
     var = (2 * np.asarray(sigmas)) ** 2
+    dt_idx = np.fromiter(matches.keys(), np.int64, len(matches))
+    gt_idx = np.fromiter((loaded.gt_row[g] for g in matches.values()), np.int64, len(matches))
     # matched to an ignored GT (quirk 1) is not a real pair
-    pairs = [(d, g) for d, g in sorted(matches.items())
-             if not gt_by_id[g].get("iscrowd", 0) and gt_by_id[g].get("num_keypoints", 0) > 0]
-    gts = [gt_by_id[g] for _, g in pairs]
-    gk = _keypoint_matrix(gts, k)
-    dk = _keypoint_matrix([dets[d] for d, _ in pairs], k)
-    area = np.fromiter((g["area"] for g in gts), np.float64, len(gts))
+    real = (loaded.gt_crowd[gt_idx] == 0) & (loaded.gt_nkpt[gt_idx] > 0)
+    dt_idx, gt_idx = dt_idx[real], gt_idx[real]
+    gk, dk = loaded.gt_kp[gt_idx], loaded.dt_kp[dt_idx]
+    area = loaded.gt_area[gt_idx]
     vis = gk[:, :, 2] > 0
     e = ((dk[:, :, 0] - gk[:, :, 0]) ** 2 + (dk[:, :, 1] - gk[:, :, 1]) ** 2) / var / (area[:, None] + np.spacing(1)) / 2
     terms = np.where(vis, np.exp(-e), 0.0)
@@ -383,7 +426,8 @@ def _per_keypoint(matches: dict[int, int], gt_by_id: dict[int, dict], dets: list
         n = int(counts[idx].sum())
         return {"mean_oks": float(sums[idx].sum() / n) if n else None, "count": n}
 
-    return {"matched_pairs": len(pairs), "keypoints": per, "face": group(FACE_KEYPOINTS), "body": group(BODY_KEYPOINTS),
+    return {"matched_pairs": int(real.sum()), "keypoints": per, "face": group(FACE_KEYPOINTS),
+            "body": group(BODY_KEYPOINTS),
             "rule": "exp(-d^2 / (2 * area * (2*sigma)^2)) per labelled GT keypoint, pairs matched at OKS 0.5"}
 
 
@@ -397,39 +441,46 @@ def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = 
     gt_src = str(gt) if isinstance(gt, (str, Path)) else "ground truth"
     res_src = str(results) if isinstance(results, (str, Path)) else "results"
     gt_data, warnings = prepare_gt(_load(gt, "gt"), gt_src, owned=isinstance(gt, (str, Path)))
+    if not gt_data["images"]:
+        raise FlyposeError(f"{gt_src}: the ground truth has no images")
     n_kpts = len(gt_data["categories"][0].get("keypoints") or KEYPOINT_NAMES)
-    dets = check_results(_load(results, "results"), gt_data, iou_type, n_kpts, res_src,
-                         owned=isinstance(results, (str, Path)))
     caps = parse_max_dets(max_dets, gt_data, iou_type)
     ranges = parse_area_ranges(area_ranges, iou_type)
     kpt_sigmas = parse_sigmas(sigmas, n_kpts) if iou_type == "keypoints" else None
-    if not gt_data["images"]:
-        raise FlyposeError(f"{gt_src}: the ground truth has no images")
+    image_ids = {im["id"] for im in gt_data["images"]}
+    cat_ids = {c["id"] for c in gt_data["categories"]}
+    # One side at a time in Python: the engine and a few columns keep what is needed afterwards,
+    # so the ground truth's dicts are gone before the results' are read (most of the memory).
+    loaded = _load_gt(gt_data, iou_type, n_kpts)
+    del gt_data
+    dets = check_results(_load(results, "results"), image_ids, cat_ids, iou_type, n_kpts, res_src,
+                         owned=isinstance(results, (str, Path)))
+    if not dets:
+        warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)")
+    _add_results(loaded, dets, iou_type, n_kpts)
+    del dets
 
-    result = _evaluate_once(gt_data, dets, iou_type, caps, ranges, kpt_sigmas, None, warnings)
+    result = _evaluate_once(loaded, iou_type, caps, ranges, kpt_sigmas, None, warnings)
     if by:
         groups: dict[str, list[int]] = {}
-        for im in gt_data["images"]:
+        for im in loaded.images:
             groups.setdefault(str(im.get("attributes", {}).get(by, "?")), []).append(im["id"])
         for key in sorted(groups):
-            sub = _evaluate_once(gt_data, dets, iou_type, caps, ranges, kpt_sigmas, groups[key], [])
+            sub = _evaluate_once(loaded, iou_type, caps, ranges, kpt_sigmas, groups[key], [])
             result.by_source[key] = {"images": len(groups[key]), "stats": sub.stats, "named": sub.named,
                                      "per_size": sub.per_size}
     return result
 
 
-def _evaluate_once(gt: dict, dets: list[dict], iou_type: str, caps: list[int],
-                   ranges: dict[str, tuple[float, float]], sigmas: list[float] | None,
-                   image_ids: list[int] | None, warnings: list[str]) -> EvalResult:
+def _evaluate_once(loaded: _Loaded, iou_type: str, caps: list[int], ranges: dict[str, tuple[float, float]],
+                   sigmas: list[float] | None, image_ids: list[int] | None, warnings: list[str]) -> EvalResult:
     labels = list(ranges)
-    images = len(image_ids) if image_ids is not None else len(gt["images"])
-    ids = set(image_ids) if image_ids is not None else None
-    sub_dets = dets if ids is None else [d for d in dets if d["image_id"] in ids]
-    if not sub_dets:
-        if ids is None:
-            warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)")
-        return _empty_result(gt, iou_type, caps, ranges, ids, images, warnings)
-    run = _engine(gt, sub_dets, iou_type, caps, ranges, sigmas, image_ids)
+    images = len(image_ids) if image_ids is not None else len(loaded.images)
+    ids = np.asarray(sorted(image_ids), np.int64) if image_ids is not None else None
+    has_dets = len(loaded.dt_image) > 0 if ids is None else bool(np.isin(loaded.dt_image, ids).any())
+    if not has_dets:
+        return _empty_result(loaded, iou_type, caps, ranges, ids, images, warnings)
+    run = _run_engine(loaded, iou_type, caps, ranges, sigmas, image_ids)
     precision, recall, iou_thrs = run.precision, run.recall, run.iou_thresholds
     stats = summarize(precision, recall, iou_thrs, labels, caps, iou_type)
     reference = summarize(precision, recall, iou_thrs, labels, caps, iou_type, reference=True)
@@ -444,21 +495,23 @@ def _evaluate_once(gt: dict, dets: list[dict], iou_type: str, caps: list[int],
                         precision=precision[:, :, 0, :, :], iou_thresholds=iou_thrs,
                         recall_thresholds=run.recall_thresholds)
     if iou_type == "keypoints":
-        gt_by_id = {a["id"]: a for a in gt["annotations"]}
-        result.per_keypoint = _per_keypoint(run.matches, gt_by_id, sub_dets, sigmas)
+        result.per_keypoint = _per_keypoint(run.matches, loaded, sigmas)
     return result
 
 
-def _empty_result(gt: dict, iou_type: str, caps: list[int], ranges: dict[str, tuple[float, float]],
-                  ids: set[int] | None, images: int, warnings: list[str]) -> EvalResult:
+def _empty_result(loaded: _Loaded, iou_type: str, caps: list[int], ranges: dict[str, tuple[float, float]],
+                  ids: np.ndarray | None, images: int, warnings: list[str]) -> EvalResult:
     """No detections: 0 where there is ground truth to find, -1 (pycocotools' 'no data') elsewhere."""
-    areas = [a["area"] for a in gt["annotations"]
-             if not a.get("iscrowd", 0) and (ids is None or a["image_id"] in ids)
-             and (iou_type == "bbox" or a.get("num_keypoints", 0) > 0)]
+    real = loaded.gt_crowd == 0
+    if ids is not None:
+        real &= np.isin(loaded.gt_image, ids)
+    if iou_type == "keypoints":
+        real &= loaded.gt_nkpt > 0
+    areas = loaded.gt_area[real]
 
     def value(label: str) -> float:
         lo, hi = ranges[label]
-        return 0.0 if any(lo <= x <= hi for x in areas) else -1.0
+        return 0.0 if ((areas >= lo) & (areas <= hi)).any() else -1.0
 
     if iou_type == "bbox":
         labels = ["all"] * 3 + ["small", "medium", "large"] + ["all"] * 3 + ["small", "medium", "large"]
