@@ -300,9 +300,14 @@ def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
     """The ground truth into the engine and into columns (results come next, see _add_results)."""
     from hotcoco import COCO
 
+    anns = gt["annotations"]
+    if iou_type == "keypoints":
+        bad = next((a for a in anns if a.get("keypoints") and len(a["keypoints"]) != 3 * k), None)
+        if bad is not None:
+            raise FlyposeError(f"ground truth annotation {bad.get('id')}: keypoints must be {3 * k} numbers; "
+                               "run 'flypose-data validate' on the ground truth")
     with contextlib.redirect_stdout(io.StringIO()):
         coco_gt = COCO(gt)
-    anns = gt["annotations"]
     n = len(anns)
     return _Loaded(
         coco_gt=coco_gt, coco_dt=None, images=gt["images"],

@@ -170,6 +170,10 @@ def test_bad_keypoint_results_and_empty_results():
     gt = person_set(3, 2.0, seed=0, keypoints=True)
     with pytest.raises(FlyposeError, match=r"results\[0\]: keypoints must be 51 numbers"):
         evaluate(gt, [{"image_id": 1, "score": 0.5, "keypoints": [1, 2, 3]}], "keypoints")
+    bad_gt = json.loads(json.dumps(gt))
+    bad_gt["annotations"][0]["keypoints"] = [1, 2, 2]
+    with pytest.raises(FlyposeError, match="ground truth annotation .*: keypoints must be 51 numbers"):
+        evaluate(bad_gt, detections(gt, seed=0, keypoints=True), "keypoints")
     empty = evaluate(gt, [], "bbox")
     assert empty.stats[0] == 0.0 and "empty" in empty.warnings[0]
 
