@@ -113,7 +113,7 @@ def convert_cmd(ctx, dataset, source, output, split, images_root, annotations_gl
         card = load_card(dataset)
     result = convert(card, source, split=split, images_root=images_root,
                      annotations=annotations_glob, strict=strict, verify_images=verify_images,
-                     point_box_size=point_box_size)
+                     point_box_size=point_box_size, progress=not quiet and sys.stderr.isatty())
     report_path = write_result(result, output, report)
     _print_conversion(result, output, report_path, quiet)
 

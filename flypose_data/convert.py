@@ -137,8 +137,12 @@ def _number(val: Any) -> Any:
 def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
             images_root: str | Path | None = None, annotations: str | None = None,
             strict: bool = False, verify_images: bool = False,
-            point_box_size: float | None = None, images_root_label: str | None = None) -> ConversionResult:
-    """Convert one split. Lenient by default: problems go to the ledger; strict raises at the first."""
+            point_box_size: float | None = None, images_root_label: str | None = None,
+            progress: bool = False) -> ConversionResult:
+    """Convert one split. Lenient by default: problems go to the ledger; strict raises at the first.
+
+    `progress` shows a bar over the images on stderr (the CLI turns it on for a terminal).
+    """
     layout = resolve_layout(card, source, split, images_root, annotations)
     if card.format == "points_xml" and not point_box_size:
         raise FlyposeError(
@@ -175,7 +179,9 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
     kept_images: list[SourceImage] = []
     sizes: list[tuple[int, int]] = []
     guard = RootGuard(root)
-    for name in names:
+    from tqdm import tqdm
+
+    for name in tqdm(names, desc=card.name, unit="img", disable=not progress, leave=False):
         image = by_name[name]
         path = root / name
         w, h = image.width, image.height
