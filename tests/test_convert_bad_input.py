@@ -213,3 +213,24 @@ def test_cli_os_errors_are_one_line(tmp_path, visdrone_split):
     blocker.write_text("x")
     res = CliRunner().invoke(main, ["convert", "visdrone", str(visdrone_split), "-o", str(blocker / "out.json")])
     assert res.exit_code == 2 and res.output.startswith("error: ") and "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("card_name", sorted(__import__("flypose_data.cards", fromlist=["card_names"]).card_names()))
+@pytest.mark.parametrize("garbage", [b"\x00\xff\xfe garbage \n,,,\n", b"", b"{\"images\": 3}", b"<annotation><object>"])
+def test_garbage_never_tracebacks(tmp_path, card_name, garbage):
+    """Whatever bytes sit where a card expects annotations: a report or one clear error."""
+    from flypose_data.errors import FlyposeError
+
+    card = load_card(card_name)
+    split = card.default_split
+    pattern = card.layout["annotations"][0].format(split=split)
+    name = pattern.replace("*", "x")
+    target = tmp_path / "src" / name
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_bytes(garbage)
+    try:
+        result = convert(card, tmp_path / "src", split=split, point_box_size=10)
+    except FlyposeError as exc:
+        assert str(exc)
+        return
+    assert result.ledger.balanced()
