@@ -148,7 +148,7 @@ def test_duplicate_check_scales_over_groups():
     rng = np.random.default_rng(0)
     anns = []
     for img in range(1, 50):
-        for k in range(int(rng.integers(0, 6))):
+        for _ in range(int(rng.integers(0, 6))):
             anns.append({"id": len(anns) + 1, "image_id": img, "category_id": 1, "iscrowd": 0,
                          "bbox": [float(rng.uniform(0, 150)), float(rng.uniform(0, 60)), 20.0, 30.0], "area": 600.0})
     anns.append({**anns[0], "id": len(anns) + 1})  # exact copy of the first box
