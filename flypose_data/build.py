@@ -16,7 +16,15 @@ import orjson
 from . import __version__
 from .convert import AREA_RULE, convert, resolve_layout, write_result
 from .errors import FlyposeError
-from .io import atomic_write_bytes, dumps_json, gc_paused, read_json, sha256_bytes, sha256_file, write_json
+from .io import (
+    atomic_write_bytes,
+    dumps_json,
+    gc_paused,
+    read_json,
+    sha256_bytes,
+    sha256_file,
+    write_json,
+)
 from .keypoints import PERSON_CATEGORY
 from .recipe import Recipe, SourceSpec, SplitSpec, load_recipe
 from .stats import compute_stats

@@ -13,10 +13,10 @@ import numpy as np
 
 from . import __version__
 from .cards import DatasetCard
+from .coco import save_coco
 from .errors import FlyposeError
 from .formats import get_reader
 from .images import RootGuard, decode_many, header_size, safe_relative
-from .coco import save_coco
 from .io import gc_paused, read_text_lines, write_json
 from .keypoints import PERSON_CATEGORY
 from .ledger import Ledger

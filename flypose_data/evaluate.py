@@ -47,6 +47,7 @@ from .coco import load_coco
 from .errors import FlyposeError
 from .io import gc_paused, read_json, read_yaml
 from .keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
+from .schema import finite_numbers
 
 COCO_AREA_RANGES: dict[str, tuple[float, float]] = {
     "all": (0.0, 1e10), "small": (0.0, 32.0 ** 2), "medium": (32.0 ** 2, 96.0 ** 2), "large": (96.0 ** 2, 1e10),
@@ -132,15 +133,6 @@ def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False) -> t
     return {**gt, "annotations": anns, "categories": cats}, warnings
 
 
-def _all_finite(values: list) -> bool:
-    """Numbers only, none NaN or infinite: their sum is finite exactly then (inf - inf is NaN),
-    and summing raises on anything that is not a number."""
-    try:
-        return math.isfinite(sum(values))
-    except TypeError:
-        return False
-
-
 def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_keypoints: int,
                   source: str = "results", owned: bool = False) -> list[dict]:
     """Validate a COCO results list; errors name the result index and what is wrong.
@@ -167,7 +159,7 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
             raise FlyposeError(f"{where}: score must be a finite number >= 0, got {score!r}")
         if "bbox" in r:
             b = r["bbox"]
-            if not isinstance(b, list) or len(b) != 4 or not _all_finite(b):
+            if not isinstance(b, list) or len(b) != 4 or not finite_numbers(b):
                 raise FlyposeError(f"{where}: bbox must be 4 finite numbers [x, y, w, h], got {b!r}")
             if b[2] < 0 or b[3] < 0:
                 raise FlyposeError(f"{where}: bbox {b!r} has a negative width or height")
@@ -179,7 +171,7 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
                 got = len(k) if isinstance(k, list) else k
                 raise FlyposeError(f"{where}: keypoints must be {3 * n_keypoints} numbers "
                                    f"({n_keypoints} x [x, y, score]), got {got}")
-            if not _all_finite(k):
+            if not finite_numbers(k):
                 raise FlyposeError(f"{where}: keypoints hold a non-finite or non-numeric value")
         if owned:
             r.setdefault("category_id", 1)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import gc
 import hashlib
 import os
-from contextlib import contextmanager
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
 

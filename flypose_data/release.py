@@ -26,7 +26,15 @@ from . import __version__
 from .coco import load_coco
 from .errors import FlyposeError
 from .images import inside, safe_relative
-from .io import atomic_write_bytes, dumps_json, read_json, read_yaml, sha256_bytes, sha256_file, yaml_line
+from .io import (
+    atomic_write_bytes,
+    dumps_json,
+    read_json,
+    read_yaml,
+    sha256_bytes,
+    sha256_file,
+    yaml_line,
+)
 from .keypoints import KEYPOINT_NAMES, PERSON_CATEGORY
 from .schema import check, schema_errors
 from .stats import COCO_BUCKETS, TINY_BUCKETS

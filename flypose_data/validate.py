@@ -16,12 +16,12 @@ from typing import Any
 import numpy as np
 import orjson
 
+from .coco import save_coco
 from .errors import FlyposeError
 from .images import decode_check, header_size, inside, safe_relative
-from .coco import save_coco
 from .io import gc_paused
 from .keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
-from .schema import schema_errors
+from .schema import finite_numbers, schema_errors
 
 ERROR, WARNING = "error", "warning"
 
@@ -117,26 +117,16 @@ def _image_ok(im) -> bool:
             and type(im.get("attributes", {})) is dict)
 
 
-def _numbers(values: list) -> bool:
-    """A list of finite numbers: summing raises on non-numbers, and the sum of finite numbers is
-    finite (inf - inf is NaN). One C loop instead of a check per element; JSON true/false would
-    pass as 1/0 here."""
-    try:
-        return math.isfinite(sum(values))
-    except TypeError:
-        return False
-
-
 def _ann_ok(a) -> bool:
     if type(a) is not dict:
         return False
     b = a.get("bbox")
     k = a.get("keypoints")
     return (_is_int(a.get("id")) and _is_int(a.get("image_id")) and _is_int(a.get("category_id"))
-            and type(b) is list and len(b) == 4 and _numbers(b)
+            and type(b) is list and len(b) == 4 and finite_numbers(b)
             and _is_num(a.get("area")) and a["area"] >= 0 and a.get("iscrowd") in (0, 1)
             and type(a.get("iscrowd")) is int
-            and (k is None or (type(k) is list and _numbers(k)))
+            and (k is None or (type(k) is list and finite_numbers(k)))
             and ("num_keypoints" not in a or (_is_int(a["num_keypoints"]) and a["num_keypoints"] >= 0))
             and type(a.get("attributes", {})) is dict)
 
@@ -147,6 +137,20 @@ def _schema_messages(kind: str, record: Any) -> str:
            "categories": [{"id": 1, "name": "person"}]}
     errs = schema_errors("coco-person", doc)
     return "; ".join(e.split(": ", 1)[-1] if ": " in e else e for e in errs[:3]) or "does not match the schema"
+
+
+def _well_formed(kind: str, records: list, ok, report: Report) -> list[dict]:
+    """The records that pass `ok`; each other one is a schema.violation in the schema's words."""
+    good = []
+    for n, r in enumerate(records):
+        if ok(r):
+            good.append(r)
+            continue
+        d = r if isinstance(r, dict) else {}
+        ids = ({"image_id": d.get("id")} if kind == "images"
+               else {"image_id": d.get("image_id"), "annotation_id": d.get("id")})
+        report.add("schema.violation", f"{kind}[{n}]: {_schema_messages(kind, r)}", **ids)
+    return good
 
 
 # ---------------------------------------------------------------- the checks
@@ -185,22 +189,8 @@ def validate(data: Any, report: Report, images_root: str | Path | None = None, m
     for msg in schema_errors("coco-person", {"images": [], "annotations": [], "categories": data["categories"]}):
         report.add("schema.violation", f"categories: {msg}")
 
-    images = []
-    for n, im in enumerate(data["images"]):
-        if _image_ok(im):
-            images.append(im)
-        else:
-            iid = im.get("id") if isinstance(im, dict) else None
-            report.add("schema.violation", f"images[{n}]: {_schema_messages('images', im)}", image_id=iid)
-    anns = []
-    for n, a in enumerate(data["annotations"]):
-        if _ann_ok(a):
-            anns.append(a)
-        else:
-            aid = a.get("id") if isinstance(a, dict) else None
-            iid = a.get("image_id") if isinstance(a, dict) else None
-            report.add("schema.violation", f"annotations[{n}]: {_schema_messages('annotations', a)}",
-                       image_id=iid, annotation_id=aid)
+    images = _well_formed("images", data["images"], _image_ok, report)
+    anns = _well_formed("annotations", data["annotations"], _ann_ok, report)
 
     pose = _check_categories(data["categories"], report) or any("keypoints" in a for a in anns)
     _check_ids(images, anns, data["categories"], report)

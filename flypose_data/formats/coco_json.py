@@ -8,12 +8,12 @@ sometimes ``area``; TinyPerson marks don't-care boxes with ``ignore``/``uncertai
 
 from __future__ import annotations
 
-import math
 from collections.abc import Iterator
 from pathlib import Path
 
 from ..io import read_json
 from ..ledger import Ledger
+from ..schema import finite_numbers
 from ..source import SourceImage, SourceLayout, SourceObject
 
 NAME = "coco_json"
@@ -38,12 +38,8 @@ def detect(path: Path) -> bool:
 
 def _valid_box(bbox) -> bool:
     """Four numbers, none NaN or infinite (their sum is finite exactly then; bools are refused)."""
-    if type(bbox) not in (list, tuple) or len(bbox) != 4 or any(type(v) is bool for v in bbox):
-        return False
-    try:
-        return math.isfinite(sum(bbox))
-    except TypeError:
-        return False
+    return (type(bbox) in (list, tuple) and len(bbox) == 4 and not any(type(v) is bool for v in bbox)
+            and finite_numbers(bbox))
 
 
 def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[SourceImage]:
@@ -115,7 +111,7 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
         kpts = ann.get("keypoints")
         if kpts is not None:
             if (not isinstance(kpts, list) or len(kpts) != 51
-                    or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in kpts)):
+                    or not finite_numbers(kpts)):
                 ledger.drop(rel, "invalid_keypoints", source_id=aid,
                             detail="keypoints must be 51 finite numbers (17 x [x, y, v])")
                 continue

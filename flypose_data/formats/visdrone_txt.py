@@ -10,7 +10,13 @@ import numpy as np
 
 from ..ledger import Ledger
 from ..source import ObjectTable, SourceImage, SourceLayout, SourceObject
-from ._common import background_images, find_image, finite_floats, index_images, read_text
+from ._common import (
+    background_images,
+    find_image,
+    finite_floats,
+    index_images,
+    read_text,
+)
 
 NAME = "visdrone_txt"
 

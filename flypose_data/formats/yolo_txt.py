@@ -7,7 +7,13 @@ from pathlib import Path
 
 from ..ledger import Ledger
 from ..source import SourceImage, SourceLayout, SourceObject
-from ._common import background_images, find_image, finite_floats, index_images, read_text
+from ._common import (
+    background_images,
+    find_image,
+    finite_floats,
+    index_images,
+    read_text,
+)
 
 NAME = "yolo_txt"
 
