@@ -27,6 +27,7 @@ from .io import (
 )
 from .keypoints import PERSON_CATEGORY
 from .recipe import Recipe, SourceSpec, SplitSpec, load_recipe
+from .source import SourceLayout
 from .stats import compute_stats
 
 
@@ -61,9 +62,8 @@ def _summary(report: dict) -> dict:
 # ---------------------------------------------------------------- conversion, with a cache
 
 
-def _fingerprint(spec: SourceSpec, split: SplitSpec) -> str:
+def _fingerprint(spec: SourceSpec, split: SplitSpec, layout: SourceLayout) -> str:
     """Changes when anything the conversion reads changes: card, options, annotation and image files."""
-    layout = resolve_layout(spec.card, split.path, split.split, split.images_root, split.annotations)
     h = hashlib.sha256()
     h.update(orjson.dumps([__version__, spec.card.sha256, str(split.path), str(layout.images_root),
                            split.annotations, spec.point_box_size]))
@@ -80,12 +80,15 @@ def _fingerprint(spec: SourceSpec, split: SplitSpec) -> str:
 
 
 def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict,
-               strict: bool) -> tuple[dict, dict, bool]:
-    """The converted COCO dict and its accounting summary, reused when its inputs have not changed."""
+               strict: bool) -> tuple[dict, dict, bool, Path]:
+    """The converted COCO dict, its accounting summary, whether it was reused (its inputs had not
+    changed) and its resolved images root."""
     key = f"{spec.name}:{split.split}"
     path = out_dir / "converted" / spec.name / f"{split.split}.json"
     report_path = path.with_name(f"{split.split}.report.json")
-    fp = _fingerprint(spec, split)
+    layout = resolve_layout(spec.card, split.path, split.split, split.images_root, split.annotations)
+    images_root = layout.images_root.resolve()
+    fp = _fingerprint(spec, split, layout)
     entry = index.get(key)
     if path.exists() and entry is not None:
         if sha256_file(path) != entry["sha256"]:
@@ -93,14 +96,14 @@ def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict,
                 f"{path} was changed since the last build (its sha256 differs from the build index); "
                 "delete it to convert again, or restore it")
         if entry["fingerprint"] == fp and report_path.exists() and "summary" in entry:
-            return read_json(path), entry["summary"], True
+            return read_json(path), entry["summary"], True, images_root
     result = convert(spec.card, split.path, split=split.split, images_root=split.images_root,
                      annotations=split.annotations, strict=strict,
                      point_box_size=spec.point_box_size)
     write_result(result, path, report_path)
     summary = _summary(result.report())
     index[key] = {"fingerprint": fp, "sha256": sha256_file(path), "summary": summary}
-    return result.coco, summary, False
+    return result.coco, summary, False, images_root
 
 
 # ---------------------------------------------------------------- filters
@@ -281,6 +284,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
 
     uses = Counter(ref for o in recipe.outputs.values() for ref in o.include)
     converted: dict[tuple[str, str], dict] = {}
+    roots: dict[tuple[str, str], Path] = {}
     summaries: dict[str, dict] = {}
     filter_counts: dict[str, dict] = {}
     reused, fresh = [], []
@@ -288,7 +292,8 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     for source, split in bar:
         bar.set_postfix_str(f"{source}:{split}")
         spec = recipe.sources[source]
-        coco, summary, was_reused = _converted(spec, spec.splits[split], out_dir, index, strict)
+        coco, summary, was_reused, roots[(source, split)] = _converted(spec, spec.splits[split], out_dir,
+                                                                       index, strict)
         (reused if was_reused else fresh).append(f"{source}:{split}")
         coco, counts = apply_filters(coco, spec.filters)
         converted[(source, split)] = coco
@@ -296,16 +301,11 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
         filter_counts[f"{source}:{split}"] = counts
     write_json(index_path, index, indent=True)
 
-    def images_root(source: str, split: str) -> Path:
-        spec = recipe.sources[source]
-        s = spec.splits[split]
-        return resolve_layout(spec.card, s.path, split, s.images_root, s.annotations).images_root.resolve()
-
     # Merge one set at a time, keep its bytes and images, and free what no later set needs.
     payloads, set_images, id_maps, set_roots, stats, counts_out = {}, {}, {}, {}, {}, {}
     repeats = {n: s.repeat for n, s in recipe.sources.items()}
     for name, out in recipe.outputs.items():
-        parts = [(src, split, converted[(src, split)], images_root(src, split)) for src, split in out.include]
+        parts = [(src, split, converted[(src, split)], roots[(src, split)]) for src, split in out.include]
         coco, id_maps[name], set_roots[name] = merge(parts, out.role, repeats, name)
         stats[name] = compute_stats(coco, by="source", include_total=True)
         payloads[name] = dumps_json(coco)
