@@ -44,16 +44,13 @@ class ConversionResult:
 
 
 def _first_existing(patterns: list[str], source: Path, split: str, want_files: bool) -> tuple[str, list[Path]]:
+    """The first pattern that matches files (all of them) or a folder (the first), and its matches."""
+    kind = os.path.isfile if want_files else os.path.isdir
     for pattern in patterns:
         pat = pattern.format(split=split)
-        if want_files:
-            hits = sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if os.path.isfile(p))
-            if hits:
-                return pat, hits
-        else:
-            dirs = sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if os.path.isdir(p))
-            if dirs:
-                return pat, dirs[:1]
+        hits = sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if kind(p))
+        if hits:
+            return pat, hits if want_files else hits[:1]
     return patterns[0].format(split=split), []
 
 
