@@ -431,22 +431,28 @@ class Verification:
         return not self.problems
 
 
+def _read_sums(folder: Path, problems: list[str]) -> dict[str, str]:
+    """SHA256SUMS as {relative path: digest}; a missing file or an unsafe path goes to `problems`."""
+    sums = folder / "SHA256SUMS"
+    listed: dict[str, str] = {}
+    if not sums.is_file():
+        problems.append("SHA256SUMS is missing")
+        return listed
+    for n, line in enumerate(sums.read_text().splitlines(), start=1):
+        digest, _, name = line.partition("  ")
+        if safe_relative(name) != name:
+            problems.append(f"SHA256SUMS line {n}: unsafe path {name!r}")
+            continue
+        listed[name] = digest
+    return listed
+
+
 def verify_release(path: str | Path) -> Verification:
     problems: list[str] = []
     notes: list[str] = []
     report = None
     with opened_release(path) as folder:
-        sums = folder / "SHA256SUMS"
-        listed: dict[str, str] = {}
-        if not sums.is_file():
-            problems.append("SHA256SUMS is missing")
-        else:
-            for n, line in enumerate(sums.read_text().splitlines(), start=1):
-                digest, _, name = line.partition("  ")
-                if safe_relative(name) != name:
-                    problems.append(f"SHA256SUMS line {n}: unsafe path {name!r}")
-                    continue
-                listed[name] = digest
+        listed = _read_sums(folder, problems)
         present = {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file()} - {"SHA256SUMS"}
         for name in sorted(present - set(listed)):
             problems.append(f"{name}: not in SHA256SUMS")
@@ -512,12 +518,11 @@ def _release_attributes(image: dict) -> dict:
 def diff_releases(old: str | Path, new: str | Path) -> dict[str, Any]:
     """Images added/removed/changed (by name and checksum); annotations matched per image by IoU >= 0.5."""
     def load(folder: Path) -> tuple[dict, dict[str, str]]:
-        coco = read_json(folder / "annotations.json")
-        sums = {}
-        for line in (folder / "SHA256SUMS").read_text().splitlines():
-            digest, _, name = line.partition("  ")
-            sums[name] = digest
-        return coco, sums
+        problems: list[str] = []
+        sums = _read_sums(folder, problems)
+        if problems:
+            raise FlyposeError(f"{folder}: {problems[0]}; run 'flypose-data release verify' on it")
+        return read_json(folder / "annotations.json"), sums
 
     with opened_release(old) as a_dir, opened_release(new) as b_dir:
         (a, a_sums), (b, b_sums) = load(a_dir), load(b_dir)
