@@ -37,7 +37,7 @@ from .io import (
 )
 from .keypoints import KEYPOINT_NAMES, PERSON_CATEGORY
 from .schema import check, schema_errors
-from .stats import COCO_BUCKETS, TINY_BUCKETS
+from .stats import size_buckets
 from .validate import Report, format_report, validate
 
 ATTRIBUTE_FIELDS = ("collection", "background", "viewpoint", "altitude_m")
@@ -148,7 +148,7 @@ def release_stats(coco: dict) -> dict[str, Any]:
     for a in persons:
         for k, v in enumerate(a.get("keypoints", [0] * 51)[2::3]):
             vis[k, int(v)] += 1
-    side = np.sqrt([a["bbox"][2] * a["bbox"][3] for a in persons]) if persons else np.zeros(0)
+    boxes = np.array([a["bbox"] for a in persons], np.float64).reshape(-1, 4)
     return {
         "images": len(coco["images"]), "persons": len(persons), "dont_care": len(coco["annotations"]) - len(persons),
         "labelled_keypoints": int(vis[:, 1:].sum()),
@@ -159,8 +159,7 @@ def release_stats(coco: dict) -> dict[str, Any]:
         "collection": dict(sorted(Counter(im["attributes"]["collection"] for im in coco["images"]).items())),
         "keypoint_visibility": {KEYPOINT_NAMES[k]: {"v0": int(vis[k, 0]), "v1": int(vis[k, 1]), "v2": int(vis[k, 2])}
                                 for k in range(len(KEYPOINT_NAMES))},
-        "box_sizes": {**{f"coco_{n}": int(((side ** 2 >= lo) & (side ** 2 < hi)).sum()) for n, lo, hi in COCO_BUCKETS},
-                      **{f"side_{n}": int(((side >= lo) & (side < hi)).sum()) for n, lo, hi in TINY_BUCKETS}},
+        "box_sizes": size_buckets(boxes[:, 2], boxes[:, 3], side_prefix="side_"),
     }
 
 

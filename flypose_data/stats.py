@@ -25,7 +25,6 @@ def _columns(coco: dict) -> dict[str, np.ndarray]:
     return {
         "image_id": np.fromiter((a["image_id"] for a in anns), np.int64, n),
         "iscrowd": np.fromiter((a.get("iscrowd", 0) for a in anns), np.int8, n),
-        "area": np.fromiter((a.get("area", 0.0) for a in anns), np.float64, n),
         "w": boxes[:, 2], "h": boxes[:, 3],
     }
 
@@ -58,12 +57,20 @@ def compute_stats(coco: dict, by: str | None = None, include_total: bool = False
     return rows
 
 
+def size_buckets(w: np.ndarray, h: np.ndarray, side_prefix: str = "size_") -> dict[str, int]:
+    """Boxes per COCO area bucket (coco_*) and per TinyPerson side bucket (sqrt(w*h), px)."""
+    area = w * h
+    side = np.sqrt(area)
+    out = {f"coco_{name}": int(((area >= lo) & (area < hi)).sum()) for name, lo, hi in COCO_BUCKETS}
+    out.update({f"{side_prefix}{name}": int(((side >= lo) & (side < hi)).sum()) for name, lo, hi in TINY_BUCKETS})
+    return out
+
+
 def _stats_for(images: list[dict], c: dict[str, np.ndarray]) -> dict[str, Any]:
     person = c["iscrowd"] == 0
     _, per_image = np.unique(c["image_id"][person], return_counts=True)
     n_images = len(images)
-    area = c["w"][person] * c["h"][person]
-    side = np.sqrt(area)
+    side = np.sqrt(c["w"][person] * c["h"][person])
     row: dict[str, Any] = {
         "images": n_images,
         "persons": int(person.sum()),
@@ -72,10 +79,7 @@ def _stats_for(images: list[dict], c: dict[str, np.ndarray]) -> dict[str, Any]:
         "persons_per_image": round(float(person.sum()) / n_images, 3) if n_images else 0.0,
         "max_persons_per_image": int(per_image.max()) if len(per_image) else 0,
     }
-    for name, lo, hi in COCO_BUCKETS:
-        row[f"coco_{name}"] = int(((area >= lo) & (area < hi)).sum())
-    for name, lo, hi in TINY_BUCKETS:
-        row[f"size_{name}"] = int(((side >= lo) & (side < hi)).sum())
+    row.update(size_buckets(c["w"][person], c["h"][person]))
     row["median_box_side"] = round(float(np.median(side)), 2) if len(side) else None
     modalities: dict[str, int] = {}
     alts = []
