@@ -73,12 +73,17 @@ def read_json(path: str | os.PathLike) -> Any:
         raw = path.read_bytes()
     except FileNotFoundError:
         raise FlyposeError(f"{path}: file not found") from None
+    return loads_json(raw, path)
+
+
+def loads_json(raw: bytes, source: str | os.PathLike) -> Any:
+    """Parse JSON bytes (a UTF-8 BOM is allowed); an error names `source`."""
     if raw.startswith(b"\xef\xbb\xbf"):
         raw = raw[3:]
     try:
         return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
-        raise FlyposeError(f"{path}: not valid JSON ({exc}); fix the file or re-export it") from None
+        raise FlyposeError(f"{source}: not valid JSON ({exc}); fix the file or re-export it") from None
 
 
 def read_yaml(path: str | os.PathLike) -> Any:

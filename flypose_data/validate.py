@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import orjson
 
 from .coco import save_coco
 from .errors import FlyposeError
 from .images import decode_check, header_size, inside, safe_relative
-from .io import gc_paused
+from .io import gc_paused, loads_json
 from .keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
 from .schema import finite_numbers, schema_errors
 
@@ -166,9 +165,9 @@ def validate_file(path: str | Path, images_root: str | Path | None = None, margi
         raise FlyposeError(f"{path}: cannot read ({exc.strerror})") from None
     with gc_paused():
         try:
-            data = orjson.loads(raw[3:] if raw.startswith(b"\xef\xbb\xbf") else raw)
-        except orjson.JSONDecodeError as exc:
-            report.add("json.invalid", f"{path}: {exc}")
+            data = loads_json(raw, path)
+        except FlyposeError as exc:
+            report.add("json.invalid", str(exc))
             report.unusable = True
             return report, None
         validate(data, report, images_root=images_root, margin=margin)
