@@ -17,7 +17,7 @@ from .coco import save_coco
 from .errors import FlyposeError
 from .formats import get_reader
 from .images import RootGuard, decode_many, header_size, safe_relative
-from .io import gc_paused, read_text_lines, write_json
+from .io import gc_paused, read_text, write_json
 from .keypoints import PERSON_CATEGORY
 from .ledger import Ledger
 from .source import SourceImage, SourceLayout, SourceObject
@@ -88,7 +88,7 @@ def resolve_layout(card: DatasetCard, source: str | Path, split: str | None = No
     if lay.get("split_list") and source.is_dir():
         list_file = source / lay["split_list"].format(split=split)
         if list_file.is_file():
-            split_list = {ln.strip() for ln in read_text_lines(list_file) if ln.strip()}
+            split_list = {ln.strip() for ln in read_text(list_file).split("\n") if ln.strip()}
     return SourceLayout(annotation_files=files, images_root=root, image_exts=exts,
                         split=split, split_list=split_list)
 

@@ -133,5 +133,9 @@ def yaml_line(path: str | os.PathLike, keys: list) -> int | None:
     return line
 
 
-def read_text_lines(path: str | os.PathLike) -> list[str]:
-    return Path(path).read_text(encoding="utf-8-sig", errors="replace").splitlines()
+def read_text(path: str | os.PathLike) -> str:
+    """UTF-8 with or without BOM; CRLF and lone CR become LF."""
+    text = Path(path).read_bytes().decode("utf-8-sig", errors="replace")
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    return text

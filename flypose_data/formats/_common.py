@@ -6,16 +6,8 @@ import math
 import os
 from pathlib import Path
 
+from ..io import read_text  # noqa: F401 (the readers' text decoding)
 from ..source import SourceImage, SourceLayout
-
-
-def read_text(path: Path) -> str:
-    """UTF-8 with or without BOM; CRLF and lone CR become LF."""
-    raw = path.read_bytes()
-    text = raw.decode("utf-8-sig", errors="replace")
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    return text
 
 
 def finite_floats(tokens: list[str]) -> list[float] | None:
