@@ -11,9 +11,9 @@ from typing import Any
 import yaml
 
 from .errors import FlyposeError
-from .io import read_yaml, sha256_bytes, yaml_line
+from .io import sha256_bytes
 from .resources import data_dir
-from .schema import check
+from .schema import check, read_checked_yaml
 
 
 @dataclass(frozen=True)
@@ -114,8 +114,7 @@ def load_card(name_or_path: str | Path) -> DatasetCard:
             raise FlyposeError(
                 f"no dataset card named {name_or_path!r}; known: {', '.join(card_names())} "
                 "(or pass a card file path, or use 'convert generic')")
-    data = read_yaml(path)
-    check("dataset-card", data, path, locate=lambda keys: yaml_line(path, keys))
+    data = read_checked_yaml(path, "dataset-card")
     card = DatasetCard(data=data, sha256=sha256_bytes(path.read_bytes()), path=path)
     if card.default_split not in card.splits:
         raise FlyposeError(f"{path}: default_split {card.default_split!r} is not in splits")

@@ -10,8 +10,8 @@ from typing import Any
 
 from .errors import FlyposeError
 from .evaluate import evaluate
-from .io import read_yaml, yaml_line
-from .schema import check
+from .io import yaml_line
+from .schema import read_checked_yaml
 
 COLUMNS = {"bbox": (("AP", 0), ("AP50", 1), ("AP75", 2), ("AP_small", 3), ("AR", 8)),
            "keypoints": (("AP", 0), ("AP50", 1), ("AP75", 2), ("AR", 5))}
@@ -48,8 +48,7 @@ class EvalTable:
 
 def run_suite(path: str | Path) -> EvalTable:
     path = Path(path)
-    data = read_yaml(path)
-    check("eval-suite", data, path, locate=lambda keys: yaml_line(path, keys))
+    data = read_checked_yaml(path, "eval-suite")
     base = path.resolve().parent
     iou_type = data.get("type", "bbox")
     rows = []

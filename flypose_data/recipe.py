@@ -8,9 +8,9 @@ from typing import Any
 
 from .cards import DatasetCard, load_card
 from .errors import FlyposeError
-from .io import read_yaml, yaml_line
+from .io import yaml_line
 from .resources import sample_dir
-from .schema import check
+from .schema import read_checked_yaml
 
 SAMPLE_PREFIX = "@sample/"
 
@@ -70,9 +70,8 @@ def _role(name: str) -> str:
 def load_recipe(path: str | Path, check_roots: bool = True) -> Recipe:
     """Validate and resolve a recipe. `check_roots=False` checks everything but the data on disk."""
     path = Path(path)
-    data = read_yaml(path)
+    data = read_checked_yaml(path, "recipe")
     locate = lambda keys: yaml_line(path, keys)  # noqa: E731
-    check("recipe", data, path, locate=locate)
     base = path.resolve().parent
 
     def fail(keys: list, msg: str) -> FlyposeError:

@@ -30,13 +30,11 @@ from .io import (
     atomic_write_bytes,
     dumps_json,
     read_json,
-    read_yaml,
     sha256_bytes,
     sha256_file,
-    yaml_line,
 )
 from .keypoints import KEYPOINT_NAMES, PERSON_CATEGORY
-from .schema import check, schema_errors
+from .schema import read_checked_yaml, schema_errors
 from .stats import size_buckets
 from .validate import Report, format_report, validate
 
@@ -78,8 +76,7 @@ class ReleaseMeta:
 
 def load_release(path: str | Path) -> ReleaseMeta:
     path = Path(path)
-    data = read_yaml(path)
-    check("release", data, path, locate=lambda keys: yaml_line(path, keys))
+    data = read_checked_yaml(path, "release")
     attributes: dict[str, dict[str, Any]] = dict(data.get("images", {}))
     if data.get("images_file"):
         csv_path = path.parent / data["images_file"]

@@ -10,7 +10,7 @@ from typing import Any
 import jsonschema
 
 from .errors import FlyposeError
-from .io import read_json
+from .io import read_json, read_yaml, yaml_line
 from .resources import data_dir
 
 
@@ -50,3 +50,10 @@ def finite_numbers(values: list) -> bool:
         return math.isfinite(sum(values))
     except TypeError:
         return False
+
+
+def read_checked_yaml(path: Path, name: str) -> Any:
+    """A YAML file validated against schema `name`; errors name the file and the YAML line."""
+    data = read_yaml(path)
+    check(name, data, path, locate=lambda keys: yaml_line(path, keys))
+    return data
