@@ -21,7 +21,8 @@ def safe_relative(file_name: str) -> str | None:
 
 
 class RootGuard:
-    """`inside` for many files under one root: folders are resolved once, files only when links."""
+    """Whether files, symlinks resolved, lie under one root: folders are resolved once, files only
+    when they are links."""
 
     def __init__(self, root: Path):
         self.root = root
@@ -42,15 +43,6 @@ class RootGuard:
 
 def _under(path: str, root: str) -> bool:
     return path == root or path.startswith(root.rstrip(os.sep) + os.sep)
-
-
-def inside(path: Path, root: Path) -> bool:
-    """True when `path`, with symlinks resolved, lies under `root` (also resolved)."""
-    try:
-        path.resolve().relative_to(root.resolve())
-        return True
-    except ValueError:
-        return False
 
 
 def header_size(path: Path) -> tuple[int, int] | None:

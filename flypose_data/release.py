@@ -25,7 +25,7 @@ import numpy as np
 from . import __version__
 from .coco import load_coco
 from .errors import FlyposeError
-from .images import inside, safe_relative
+from .images import RootGuard, safe_relative
 from .io import (
     atomic_write_bytes,
     dumps_json,
@@ -275,6 +275,7 @@ def _collect_images(coco: dict, images_dir: Path) -> dict[str, Path]:
     twice = [n for n, c in names.items() if c > 1]
     if twice:
         raise FlyposeError(f"image {twice[0]!r} is listed twice in the annotations; each image once")
+    guard = RootGuard(images_dir)
     for im in coco["images"]:
         rel = safe_relative(im["file_name"])
         if rel is None or rel != im["file_name"]:
@@ -283,7 +284,7 @@ def _collect_images(coco: dict, images_dir: Path) -> dict[str, Path]:
         src = images_dir / rel
         if not src.is_file():
             raise FlyposeError(f"image {rel!r} not found under {images_dir}")
-        if not inside(src, root):
+        if not guard.allows(src):
             raise FlyposeError(f"image {rel!r} is a symlink that points out of {images_dir}; refused")
         out[rel] = src
     return out

@@ -17,7 +17,7 @@ import numpy as np
 
 from .coco import save_coco
 from .errors import FlyposeError
-from .images import decode_check, header_size, inside, safe_relative
+from .images import RootGuard, decode_check, header_size, safe_relative
 from .io import gc_paused, loads_json
 from .keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
 from .schema import finite_numbers, schema_errors
@@ -376,6 +376,7 @@ def _check_images_without_annotations(images: list, anns: list, report: Report) 
 
 
 def _check_image_files(images: list, root: Path, report: Report) -> None:
+    guard = RootGuard(root)
     for im in images:
         rel = safe_relative(im["file_name"])
         if rel is None:
@@ -386,7 +387,7 @@ def _check_image_files(images: list, root: Path, report: Report) -> None:
         if not path.is_file():
             report.add("image.missing", f"{path} not found", image_id=im["id"])
             continue
-        if not inside(path, root):
+        if not guard.allows(path):
             report.add("image.unreadable", f"{path} resolves outside {root}; not read", image_id=im["id"])
             continue
         size = header_size(path)
