@@ -554,18 +554,13 @@ def format_summary(result: EvalResult) -> str:
 
 def plot_pr(result: EvalResult, path: str | Path, title: str | None = None) -> Path:
     """Precision-recall curves (area all, last cap) at IoU/OKS 0.5, 0.75 and the 0.5:0.95 mean, as PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .io import atomic_write_bytes
+    from .render import new_figure, write_figure
 
     if result.precision is None:
         raise FlyposeError("no precision-recall data to plot (the results list was empty)")
     p = result.precision[:, :, 0, -1]  # [T, R]: area 'all' (first label), last cap
     r = result.recall_thresholds
-    fig, ax = plt.subplots(figsize=(5, 4), dpi=100)
+    fig, ax = new_figure((5, 4))
     for t, label in ((0.5, "0.50"), (0.75, "0.75")):
         i = int(np.where(np.isclose(result.iou_thresholds, t))[0][0])
         ax.plot(r, np.where(p[i] > -1, p[i], np.nan), label=f"{'IoU' if result.iou_type == 'bbox' else 'OKS'} {label}")
@@ -578,7 +573,4 @@ def plot_pr(result: EvalResult, path: str | Path, title: str | None = None) -> P
     ax.set_title(title or f"{result.iou_type} PR (AP {result.stats[0]:.3f})")
     ax.legend()
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return write_figure(fig, path)

@@ -85,3 +85,25 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
     if not ok:
         raise ValueError(f"could not encode {path} as PNG")
     return atomic_write_bytes(path, buf.tobytes())
+
+
+def new_figure(figsize: tuple[float, float]):
+    """A matplotlib figure and axes on the Agg backend (no screen here or in CI)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(figsize=figsize, dpi=100)
+
+
+def write_figure(fig, path: str | Path) -> Path:
+    """PNG bytes without a software stamp (same data, same bytes), written atomically; closes `fig`."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())

@@ -10,8 +10,6 @@ from typing import Any
 
 import numpy as np
 
-from .io import atomic_write_bytes
-
 # COCO area buckets (px^2) and TinyPerson's absolute-size buckets (sqrt(w*h), px).
 COCO_BUCKETS = (("small", 0, 32 ** 2), ("medium", 32 ** 2, 96 ** 2), ("large", 96 ** 2, math.inf))
 TINY_BUCKETS = (("under2", 0, 2), ("tiny1_2-8", 2, 8), ("tiny2_8-12", 8, 12), ("tiny3_12-20", 12, 20),
@@ -129,17 +127,14 @@ def to_csv(rows: list[dict[str, Any]]) -> str:
 
 def plot_box_sizes(coco: dict, path: str | Path, by: str = "source") -> Path:
     """Histogram of person box side sqrt(w*h) per value of image attribute `by`, log-x, as PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from .render import new_figure, write_figure
 
     group_of = {im["id"]: str(im.get("attributes", {}).get(by, "?")) for im in coco["images"]}
     sides: dict[str, list[float]] = {}
     for a in coco["annotations"]:
         if a.get("iscrowd", 0) == 0:
             sides.setdefault(group_of.get(a["image_id"], "?"), []).append(math.sqrt(a["bbox"][2] * a["bbox"][3]))
-    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    fig, ax = new_figure((7, 4))
     bins = np.geomspace(1, 1024, 41)
     for name in sorted(sides):
         ax.hist(sides[name], bins=bins, histtype="step", linewidth=1.5, label=f"{name} ({len(sides[name])})")
@@ -152,7 +147,4 @@ def plot_box_sizes(coco: dict, path: str | Path, by: str = "source") -> Path:
     if sides:
         ax.legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return write_figure(fig, path)
