@@ -11,10 +11,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import orjson
 
 from . import __version__
-from .convert import AREA_RULE, convert, resolve_layout, write_result
+from .convert import convert, resolve_layout, write_result
+from .core.built_set import BuiltSet, merged_image_path, split_merged_name
+from .core.person_set import PersonSet, coco_document
 from .errors import FlyposeError
 from .io import (
     atomic_write_bytes,
@@ -25,7 +28,6 @@ from .io import (
     sha256_file,
     write_json,
 )
-from .keypoints import PERSON_CATEGORY
 from .recipe import Recipe, SourceSpec, SplitSpec, load_recipe
 from .source import SourceLayout
 from .stats import compute_stats
@@ -47,6 +49,10 @@ class BuildResult:
     def load_set(self, name: str) -> dict:
         """The merged COCO dict of one output set, read back from its file."""
         return read_json(self.set_files[name])
+
+    def open_set(self, name: str) -> BuiltSet:
+        """One output set, with the real path of each of its images (`.load()` gives its PersonSet)."""
+        return BuiltSet(self.out_dir, name)
 
     def report(self, ref: str) -> dict:
         """The full conversion report of 'source:split' (every drop with file and line)."""
@@ -80,8 +86,8 @@ def _fingerprint(spec: SourceSpec, split: SplitSpec, layout: SourceLayout) -> st
 
 
 def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict,
-               strict: bool) -> tuple[dict, dict, bool, Path]:
-    """The converted COCO dict, its accounting summary, whether it was reused (its inputs had not
+               strict: bool) -> tuple[PersonSet, dict, bool, Path]:
+    """The converted set, its accounting summary, whether it was reused (its inputs had not
     changed) and its resolved images root."""
     key = f"{spec.name}:{split.split}"
     path = out_dir / "converted" / spec.name / f"{split.split}.json"
@@ -96,14 +102,14 @@ def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict,
                 f"{path} was changed since the last build (its sha256 differs from the build index); "
                 "delete it to convert again, or restore it")
         if entry["fingerprint"] == fp and report_path.exists() and "summary" in entry:
-            return read_json(path), entry["summary"], True, images_root
+            return PersonSet.from_coco(path), entry["summary"], True, images_root
     result = convert(spec.card, split.path, split=split.split, images_root=split.images_root,
                      annotations=split.annotations, strict=strict,
                      point_box_size=spec.point_box_size)
     write_result(result, path, report_path)
     summary = _summary(result.report())
     index[key] = {"fingerprint": fp, "sha256": sha256_file(path), "summary": summary}
-    return result.coco, summary, False, images_root
+    return PersonSet.from_coco(result.coco), summary, False, images_root
 
 
 # ---------------------------------------------------------------- filters
@@ -115,57 +121,40 @@ def _keep_fraction(name: str, fraction: float) -> bool:
     return int.from_bytes(digest[:8], "big") / 2 ** 64 < fraction
 
 
-def apply_filters(coco: dict, filters: dict[str, Any]) -> tuple[dict, dict[str, int]]:
-    """Source filters: modality, min_box_side (persons below become don't-care), background images."""
+def apply_filters(coco: PersonSet | dict, filters: dict[str, Any]) -> tuple[PersonSet | dict, dict[str, int]]:
+    """Source filters: modality, min_box_side (persons below become don't-care), background images.
+
+    Takes and returns a PersonSet (or a COCO dict, returned as one); the input is not changed.
+    """
+    persons = coco if isinstance(coco, PersonSet) else PersonSet.from_coco(coco)
     counts = {"images_removed_modality": 0, "persons_made_dont_care": 0, "background_images_removed": 0}
+    keep = np.ones(len(persons), bool)
     modalities = filters.get("modality")
-    images = coco["images"]
     if modalities:
-        before = len(images)
-        images = [im for im in images if im["attributes"].get("modality") in modalities]
-        counts["images_removed_modality"] = before - len(images)
-    keep_ids = {im["id"] for im in images}
-    anns = coco["annotations"] if not modalities else [a for a in coco["annotations"] if a["image_id"] in keep_ids]
+        keep = np.isin(np.asarray(persons.image_attribute("modality"), object), list(modalities))
+        counts["images_removed_modality"] = int((~keep).sum())
     min_side = filters.get("min_box_side")
     if min_side:
-        reason = f"min_box_side<{min_side:g}"
-        out = []
-        for a in anns:
-            if a["iscrowd"] == 0 and (a["bbox"][2] < min_side or a["bbox"][3] < min_side):
-                # a new dict: the input stays as it was (it may feed several outputs)
-                a = {**a, "iscrowd": 1, "attributes": {**a["attributes"], "ignore_reason": reason}}
-                counts["persons_made_dont_care"] += 1
-            out.append(a)
-        anns = out
+        small = persons.persons & ((persons.boxes[:, 2] < min_side) | (persons.boxes[:, 3] < min_side))
+        small &= keep[persons.image_index]
+        counts["persons_made_dont_care"] = int(small.sum())
+        persons = persons.with_dont_care(small, f"min_box_side<{min_side:g}")
     background = filters.get("background", "keep")
     if background != "keep":
-        with_person = {a["image_id"] for a in anns if a["iscrowd"] == 0}
         fraction = 0.0 if background == "drop" else float(background)
-        before = len(images)
-        images = [im for im in images
-                  if im["id"] in with_person or _keep_fraction(im["file_name"], fraction)]
-        counts["background_images_removed"] = before - len(images)
-        keep_ids = {im["id"] for im in images}
-        anns = [a for a in anns if a["image_id"] in keep_ids]
-    return {**coco, "images": images, "annotations": anns}, counts
+        has_person = np.bincount(persons.image_index[persons.persons], minlength=len(persons)) > 0
+        lucky = np.fromiter((_keep_fraction(n, fraction) for n in persons.file_names), bool, len(persons))
+        counts["background_images_removed"] = int((keep & ~has_person & ~lucky).sum())
+        keep &= has_person | lucky
+    if not keep.all():
+        persons = persons.subset(keep)
+    return (persons if isinstance(coco, PersonSet) else persons.to_coco()), counts
 
 
 # ---------------------------------------------------------------- merge
 
 
-def split_merged_name(file_name: str) -> tuple[str, str]:
-    """'source/split/rel/path.jpg' -> ('source/split', 'rel/path.jpg')."""
-    source, split, rel = file_name.split("/", 2)
-    return f"{source}/{split}", rel
 
-
-def real_path(roots: dict[str, Path], file_name: str) -> str:
-    """The path of a merged set's image, from its prefix -> (resolved) images root table.
-
-    Roots are resolved once; the converter already refused images that resolve outside them.
-    """
-    prefix, rel = split_merged_name(file_name)
-    return os.path.join(str(roots[prefix]), rel)
 
 
 def _hash_images(paths: list[Path], progress: bool = False) -> list[str]:
@@ -174,9 +163,9 @@ def _hash_images(paths: list[Path], progress: bool = False) -> list[str]:
         return list(_bar(pool.map(sha256_file, paths), progress, "hash images"))
 
 
-def merge(parts: list[tuple[str, str, dict, Path]], role: str, repeats: dict[str, int],
+def merge(parts: list[tuple[str, str, PersonSet, Path]], role: str, repeats: dict[str, int],
           set_name: str) -> tuple[dict, list[list], dict[str, Path]]:
-    """Merge converted parts (source, split, coco, images_root) with new stable ids.
+    """Merge converted parts (source, split, persons, images_root) with new stable ids.
 
     Returns the COCO dict, the id map [new_id, 'source:split', converted_id, original_id] and the
     prefix -> images root table. An image file reached by two parts of one set is an error.
@@ -184,14 +173,14 @@ def merge(parts: list[tuple[str, str, dict, Path]], role: str, repeats: dict[str
     """
     images, anns, id_map, roots = [], [], [], {}
     seen: dict[str, str] = {}
-    for source, split, coco, root in parts:
+    for source, split, persons, root in parts:
         ref, prefix = f"{source}:{split}", f"{source}/{split}"
         roots[prefix] = root
         root_s = str(root)
         copies = repeats.get(source, 1) if role == "train" else 1
         # image id -> list of new ids (one per copy)
         new_ids: dict[int, list[int]] = {}
-        for im in coco["images"]:
+        for im in persons.image_records:
             real = os.path.join(root_s, im["file_name"])
             other = seen.setdefault(real, ref)
             if other != ref:
@@ -211,24 +200,18 @@ def merge(parts: list[tuple[str, str, dict, Path]], role: str, repeats: dict[str
         if copies == 1:
             start = len(anns) + 1
             anns.extend({**a, "id": start + k, "image_id": new_ids[a["image_id"]][0]}
-                        for k, a in enumerate(coco["annotations"]))
+                        for k, a in enumerate(persons.annotation_records))
         else:
             by_image: dict[int, list[dict]] = {}
-            for a in coco["annotations"]:
+            for a in persons.annotation_records:
                 by_image.setdefault(a["image_id"], []).append(a)
-            for im in coco["images"]:
+            for im in persons.image_records:
                 for new_id in new_ids[im["id"]]:
                     for a in by_image.get(im["id"], ()):
                         anns.append({**a, "id": len(anns) + 1, "image_id": new_id})
-    coco = {
-        "info": {"description": f"flypose-data merged set {set_name!r}",
-                 "flypose": {"tool_version": __version__, "set": set_name, "role": role,
-                             "area_rule": AREA_RULE}},
-        "licenses": [],
-        "categories": [PERSON_CATEGORY],
-        "images": images,
-        "annotations": anns,
-    }
+    coco = coco_document(images, anns, info={
+        "description": f"flypose-data merged set {set_name!r}",
+        "flypose": {"tool_version": __version__, "set": set_name, "role": role}})
     return coco, id_map, roots
 
 
@@ -238,7 +221,7 @@ def _check_leakage(set_images: dict[str, list[dict]], roles: dict[str, str], roo
     def keys(name: str) -> dict[str, str]:
         out = {}
         for im in set_images[name]:
-            real = real_path(roots[name], im["file_name"])
+            real = merged_image_path(roots[name], im["file_name"])
             out[hashes[real] if hashes else real] = im["file_name"]
         return out
 
@@ -283,7 +266,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     index = read_json(index_path) if index_path.exists() else {}
 
     uses = Counter(ref for o in recipe.outputs.values() for ref in o.include)
-    converted: dict[tuple[str, str], dict] = {}
+    converted: dict[tuple[str, str], PersonSet] = {}
     roots: dict[tuple[str, str], Path] = {}
     summaries: dict[str, dict] = {}
     filter_counts: dict[str, dict] = {}
@@ -292,11 +275,10 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     for source, split in bar:
         bar.set_postfix_str(f"{source}:{split}")
         spec = recipe.sources[source]
-        coco, summary, was_reused, roots[(source, split)] = _converted(spec, spec.splits[split], out_dir,
-                                                                       index, strict)
+        persons, summary, was_reused, roots[(source, split)] = _converted(spec, spec.splits[split], out_dir,
+                                                                          index, strict)
         (reused if was_reused else fresh).append(f"{source}:{split}")
-        coco, counts = apply_filters(coco, spec.filters)
-        converted[(source, split)] = coco
+        converted[(source, split)], counts = apply_filters(persons, spec.filters)
         summaries[f"{source}:{split}"] = summary
         filter_counts[f"{source}:{split}"] = counts
     write_json(index_path, index, indent=True)
@@ -307,7 +289,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     for name, out in recipe.outputs.items():
         parts = [(src, split, converted[(src, split)], roots[(src, split)]) for src, split in out.include]
         coco, id_maps[name], set_roots[name] = merge(parts, out.role, repeats, name)
-        stats[name] = compute_stats(coco, by="source", include_total=True)
+        stats[name] = compute_stats(PersonSet.from_coco(coco), by="source", include_total=True)
         payloads[name] = dumps_json(coco)
         set_images[name] = coco["images"]
         counts_out[name] = {"images": len(coco["images"]), "annotations": len(coco["annotations"])}
@@ -320,14 +302,14 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     hashes = None
     duplicates: dict[str, list[list[str]]] = {}
     if hash_images:
-        paths = sorted({real_path(set_roots[n], im["file_name"]) for n in set_images for im in set_images[n]})
+        paths = sorted({merged_image_path(set_roots[n], im["file_name"]) for n in set_images for im in set_images[n]})
         hashes = dict(zip(paths, _hash_images([Path(p) for p in paths], progress)))
         for n, images in set_images.items():
             by_hash: dict[str, list[str]] = {}
             for im in images:
                 if im["attributes"].get("repeat_index", 0):
                     continue
-                by_hash.setdefault(hashes[real_path(set_roots[n], im["file_name"])], []).append(im["file_name"])
+                by_hash.setdefault(hashes[merged_image_path(set_roots[n], im["file_name"])], []).append(im["file_name"])
             dups = [names for names in by_hash.values() if len(names) > 1]
             if dups:
                 duplicates[n] = sorted(dups)
@@ -383,7 +365,7 @@ def _materialise(images_dir: Path, set_images: dict[str, list[dict]], roots: dic
             if fn in done:
                 continue
             done.add(fn)
-            src = Path(real_path(roots[name], fn))
+            src = Path(merged_image_path(roots[name], fn))
             dst = images_dir / fn
             if not src.is_file():
                 continue  # the converter already reported it; nothing to link
@@ -400,5 +382,5 @@ def _materialise(images_dir: Path, set_images: dict[str, list[dict]], roots: dic
 
 def resolve_image(manifest: dict, set_name: str, file_name: str) -> Path:
     """Where the image `file_name` of a merged set lies on disk, from the build manifest."""
-    prefix, rel = split_merged_name(file_name)
-    return Path(manifest["outputs"][set_name]["image_roots"][prefix]) / rel
+    roots = {k: Path(v) for k, v in manifest["outputs"][set_name]["image_roots"].items()}
+    return Path(merged_image_path(roots, file_name))

@@ -13,16 +13,16 @@ import numpy as np
 
 from . import __version__
 from .cards import DatasetCard
-from .coco import save_coco
+from .core.geometry import AREA_RULE, clip_xywh, num_keypoints
+from .core.person_set import coco_document
 from .errors import FlyposeError
 from .formats import get_reader
 from .images import RootGuard, decode_many, header_size, safe_relative
 from .io import gc_paused, read_text, write_json
-from .keypoints import PERSON_CATEGORY
 from .ledger import Ledger
 from .source import SourceImage, SourceLayout, SourceObject
 
-AREA_RULE = "area = w * h of the box after clipping to the image (no masks)"
+__all__ = ["AREA_RULE", "ConversionResult", "convert", "resolve_layout", "write_result"]
 
 
 @dataclass
@@ -221,8 +221,9 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         sizes.append((w, h))
     anns_out = _annotations(card, kept_images, sizes, ledger, point_box_size)
 
-    coco = {
-        "info": {
+    coco = coco_document(
+        images_out, anns_out,
+        info={
             "description": f"{card.data['title']} ({layout.split}) in the flypose-data COCO person format",
             "flypose": {
                 "tool_version": __version__,
@@ -230,15 +231,10 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
                 "card_sha256": card.sha256,
                 "split": layout.split,
                 "images_root": images_root_label if images_root_label is not None else str(root),
-                "area_rule": AREA_RULE,
                 "accounting": {k: getattr(ledger, k) for k in ("read", "kept", "ignored", "dropped")},
             },
         },
-        "licenses": [{"id": 1, "name": card.data["licence"], "url": card.data["homepage"]}],
-        "categories": [PERSON_CATEGORY],
-        "images": images_out,
-        "annotations": anns_out,
-    }
+        licenses=[{"id": 1, "name": card.data["licence"], "url": card.data["homepage"]}])
     assert ledger.balanced(), "accounting invariant broken: read != kept + ignored + dropped"
     return ConversionResult(coco=coco, ledger=ledger, card=card, layout=layout)
 
@@ -324,11 +320,9 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
 
     kind = {label: 1 for label in card.person_labels} | {label: 2 for label in card.ignore_labels}
     cls = np.fromiter((kind.get(label, 0) for label in cols.labels), np.int8, n)
-    x0, y0 = np.maximum(0.0, x), np.maximum(0.0, y)
-    x1, y1 = np.minimum(iw, x + bw), np.minimum(ih, y + bh)
-    cw, ch = x1 - x0, y1 - y0
+    box, clipped = clip_xywh(np.stack([x, y, bw, bh], axis=1), iw, ih)
+    cw, ch = box[:, 2], box[:, 3]
     degenerate = (cls > 0) & ((cw < 1) | (ch < 1))
-    clipped = (x0 != x) | (y0 != y) | (cw != bw) | (ch != bh)
 
     # Don't-care reason, first match wins: the class, the source's iscrowd, then the card's rules.
     reason = np.full(n, None, object)
@@ -364,8 +358,10 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     ledger.ignore(n_ignored)
 
     out: list[dict[str, Any]] = []
-    x0l, y0l, cwl, chl = x0.tolist(), y0.tolist(), cw.tolist(), ch.tolist()
+    x0l, y0l, cwl, chl = box.T.tolist()
     attr_cols = [(key, cols.fields[key]) for key in attribute_fields]
+    kp_rows = [i for i in np.flatnonzero(keep).tolist() if cols.keypoints[i] is not None]
+    kp_counts = dict(zip(kp_rows, num_keypoints([cols.keypoints[i] for i in kp_rows]).tolist())) if kp_rows else {}
     for i in np.flatnonzero(keep).tolist():
         attrs: dict[str, Any] = {"source_class": cols.labels[i]}
         if cols.pseudo[i]:
@@ -388,7 +384,7 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
         kp = cols.keypoints[i]
         if kp is not None:
             ann["keypoints"] = kp
-            ann["num_keypoints"] = sum(1 for v in kp[2::3] if v > 0)
+            ann["num_keypoints"] = kp_counts[i]
         out.append(ann)
     return out
 
@@ -396,7 +392,7 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
 def write_result(result: ConversionResult, out: str | Path, report: str | Path | None = None) -> Path:
     """Write the COCO file and its report (default OUT.report.json), each atomically."""
     out = Path(out)
-    save_coco(result.coco, out)
+    write_json(out, result.coco)
     report_path = Path(report) if report else out.with_name(out.name.removesuffix(".json") + ".report.json")
     rep = result.report()
     rep["output"] = out.name

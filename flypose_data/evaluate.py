@@ -46,16 +46,16 @@ import numpy as np
 from .coco import load_coco
 from .errors import FlyposeError
 from .io import gc_paused, read_json, read_yaml
-from .keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
-from .schema import finite_numbers
+from .core.geometry import COCO_SIZE_RANGES, TINY_RANGE, TINY_SIZE_RANGES, area_ranges
+from .core.keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
+from .core.records import finite_numbers
 
-COCO_AREA_RANGES: dict[str, tuple[float, float]] = {
-    "all": (0.0, 1e10), "small": (0.0, 32.0 ** 2), "medium": (32.0 ** 2, 96.0 ** 2), "large": (96.0 ** 2, 1e10),
-}
-# TinyPerson's absolute-size ranges (sqrt(w*h) in px), as areas for the COCO machinery.
+# pycocotools' area ranges, and TinyPerson's absolute sizes as areas, from core.geometry's table.
+COCO_AREA_RANGES: dict[str, tuple[float, float]] = {"all": (0.0, 1e10), **area_ranges(COCO_SIZE_RANGES)}
 TINY_AREA_RANGES: dict[str, tuple[float, float]] = {
-    "tiny": (2.0 ** 2, 20.0 ** 2), "tiny1": (2.0 ** 2, 8.0 ** 2), "tiny2": (8.0 ** 2, 12.0 ** 2),
-    "tiny3": (12.0 ** 2, 20.0 ** 2), "tiny_small": (20.0 ** 2, 32.0 ** 2),
+    **area_ranges([("tiny", *TINY_RANGE)]),
+    **area_ranges([r for r in TINY_SIZE_RANGES if r[0] != "small"]),
+    **area_ranges([r for r in TINY_SIZE_RANGES if r[0] == "small"], prefix="tiny_"),
 }
 
 BBOX_NAMES = ("AP", "AP50", "AP75", "AP_small", "AP_medium", "AP_large",

@@ -21,23 +21,27 @@ def safe_relative(file_name: str) -> str | None:
 
 
 class RootGuard:
-    """Whether files, symlinks resolved, lie under one root: folders are resolved once, files only
-    when they are links."""
+    """Whether files, symlinks resolved, lie under one of the allowed roots: folders are resolved
+    once, files only when they are links. `also` names further roots a link may resolve into (the
+    image roots of a build's `--link` tree)."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path, *also: Path):
         self.root = root
-        self.real_root = os.path.realpath(root)
+        self.real_roots = tuple(dict.fromkeys(os.path.realpath(r) for r in (root, *also)))
         self._dirs: dict[str, bool] = {}
+
+    def _inside(self, real: str) -> bool:
+        return any(_under(real, r) for r in self.real_roots)
 
     def allows(self, path: Path) -> bool:
         parent = os.path.dirname(str(path))
         ok = self._dirs.get(parent)
         if ok is None:
-            ok = self._dirs[parent] = _under(os.path.realpath(parent), self.real_root)
+            ok = self._dirs[parent] = self._inside(os.path.realpath(parent))
         if not ok:
             return False
         if os.path.islink(path):
-            return _under(os.path.realpath(path), self.real_root)
+            return self._inside(os.path.realpath(path))
         return True
 
 

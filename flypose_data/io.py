@@ -5,7 +5,7 @@ from __future__ import annotations
 import gc
 import hashlib
 import os
-import tempfile
+import secrets
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -16,19 +16,13 @@ import yaml
 from .errors import FlyposeError
 
 
-def _read_umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-_UMASK = _read_umask()
-
-
 @contextmanager
 def gc_paused() -> Iterator[None]:
-    """Pause the cyclic GC while millions of small dicts are made: it would rescan them all
-    many times (measured: half the time of a 1.5M-annotation build), and they hold no cycles."""
+    """Pause the cyclic GC around a bulk load that makes millions of small dicts: it would rescan
+    them all many times (measured: half the time of a 1.5M-annotation build), and they hold no
+    cycles. Scoped: the GC is enabled again on leaving, error or not, if it was on before (nested
+    uses leave it to the outermost). The GC switch is process-wide, so this is not thread-safe:
+    another thread's pause may end inside this one."""
     was_enabled = gc.isenabled()
     gc.disable()
     try:
@@ -39,14 +33,25 @@ def gc_paused() -> Iterator[None]:
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write to a temp file in the target folder, then rename: never half a file."""
+    """Write to a temp file in the target folder, then rename: never half a file.
+
+    The temp file is created with mode 0666 so the kernel applies the process umask, as for any
+    new file (the umask is never read: reading it means setting it, which is process-wide).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+            break
+        except FileExistsError:
+            continue
+    else:
+        raise FlyposeError(f"{path.parent}: could not create a temporary file to write {path.name}")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; outputs get the usual mode
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -41,15 +40,6 @@ def check(name: str, data: Any, source: str | Path, locate=None) -> None:
     at = f" line {line}" if line else ""
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
     raise FlyposeError(f"{source}{at}: {where}: {err.message}{more}; see schemas/{name}.schema.json")
-
-
-def finite_numbers(values: list) -> bool:
-    """A list of finite numbers. Summing raises on non-numbers and the sum of finite numbers is
-    finite (inf - inf is NaN): one C loop instead of a check per element. JSON true/false pass as 1/0."""
-    try:
-        return math.isfinite(sum(values))
-    except TypeError:
-        return False
 
 
 def read_checked_yaml(path: Path, name: str) -> Any:

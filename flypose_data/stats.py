@@ -10,84 +10,80 @@ from typing import Any
 
 import numpy as np
 
-# COCO area buckets (px^2) and TinyPerson's absolute-size buckets (sqrt(w*h), px).
-COCO_BUCKETS = (("small", 0, 32 ** 2), ("medium", 32 ** 2, 96 ** 2), ("large", 96 ** 2, math.inf))
-TINY_BUCKETS = (("under2", 0, 2), ("tiny1_2-8", 2, 8), ("tiny2_8-12", 8, 12), ("tiny3_12-20", 12, 20),
-                ("small_20-32", 20, 32), ("over32", 32, math.inf))
+from .core.geometry import COCO_SIZE_RANGES, TINY_SIZE_RANGES, side_length
+from .core.person_set import PersonSet
 
 
-def _columns(coco: dict) -> dict[str, np.ndarray]:
-    anns = coco["annotations"]
-    n = len(anns)
-    boxes = np.array([a["bbox"] for a in anns], np.float64).reshape(n, 4)
-    return {
-        "image_id": np.fromiter((a["image_id"] for a in anns), np.int64, n),
-        "iscrowd": np.fromiter((a.get("iscrowd", 0) for a in anns), np.int8, n),
-        "w": boxes[:, 2], "h": boxes[:, 3],
-    }
+def _bucket_table() -> tuple[tuple[str, float, float], ...]:
+    """TinyPerson's side buckets as stats columns: under2, tiny1_2-8, ..., small_20-32, over32."""
+    first, last = TINY_SIZE_RANGES[0][1], TINY_SIZE_RANGES[-1][2]
+    return ((f"under{first:g}", 0.0, first),
+            *((f"{name}_{lo:g}-{hi:g}", lo, hi) for name, lo, hi in TINY_SIZE_RANGES),
+            (f"over{last:g}", last, math.inf))
 
 
-def compute_stats(coco: dict, by: str | None = None, include_total: bool = False) -> list[dict[str, Any]]:
-    """One row for the whole file, or one per value of image attribute `by` (e.g. 'source').
+SIDE_BUCKETS = _bucket_table()
 
-    With `include_total`, a last row ('all') covers the whole file.
+
+def as_person_set(data: PersonSet | dict | str | Path) -> PersonSet:
+    return data if isinstance(data, PersonSet) else PersonSet.from_coco(data)
+
+
+def compute_stats(data: PersonSet | dict | str | Path, by: str | None = None,
+                  include_total: bool = False) -> list[dict[str, Any]]:
+    """One row for the whole set, or one per value of image attribute `by` (e.g. 'source').
+
+    With `include_total`, a last row ('all') covers the whole set. Rows come out of the
+    PersonSet's pandas frames.
     """
-    cols = _columns(coco)
-    images = coco["images"]
+    persons = as_person_set(data)
+    images = persons.to_pandas("images", attributes=False)
+    anns = persons.to_pandas("annotations", attributes=False)
     key_name = by or "set"
-    groups: dict[str, list[dict]] = {}
-    if by is not None:
-        for im in images:
-            groups.setdefault(str(im.get("attributes", {}).get(by, "?")), []).append(im)
     rows = []
-    if groups:
-        group_of = {}
-        for g, key in enumerate(sorted(groups)):
-            for im in groups[key]:
-                group_of[im["id"]] = g
-        ann_group = np.fromiter((group_of.get(i, -1) for i in cols["image_id"].tolist()), np.int64,
-                                len(cols["image_id"]))
-        for g, key in enumerate(sorted(groups)):
-            mask = ann_group == g
-            rows.append({key_name: key, **_stats_for(groups[key], {k: v[mask] for k, v in cols.items()})})
+    if by is not None:
+        images["group"] = [str(v) for v in persons.image_attribute(by, "?")]
+        anns["group"] = images["group"].to_numpy()[persons.image_index] if len(anns) else []
+        ann_groups = dict(tuple(anns.groupby("group", sort=False)))
+        for key, group in images.groupby("group", sort=True):
+            rows.append({key_name: key, **_stats_for(group, ann_groups.get(key, anns.iloc[:0]))})
     if by is None or include_total:
-        rows.append({key_name: "all", **_stats_for(images, cols)})
+        rows.append({key_name: "all", **_stats_for(images, anns)})
     return rows
 
 
 def size_buckets(w: np.ndarray, h: np.ndarray, side_prefix: str = "size_") -> dict[str, int]:
     """Boxes per COCO area bucket (coco_*) and per TinyPerson side bucket (sqrt(w*h), px)."""
+    w, h = np.asarray(w, np.float64), np.asarray(h, np.float64)
     area = w * h
     side = np.sqrt(area)
-    out = {f"coco_{name}": int(((area >= lo) & (area < hi)).sum()) for name, lo, hi in COCO_BUCKETS}
-    out.update({f"{side_prefix}{name}": int(((side >= lo) & (side < hi)).sum()) for name, lo, hi in TINY_BUCKETS})
+    out = {f"coco_{name}": int(((area >= lo ** 2) & (area < hi ** 2)).sum()) for name, lo, hi in COCO_SIZE_RANGES}
+    out.update({f"{side_prefix}{name}": int(((side >= lo) & (side < hi)).sum()) for name, lo, hi in SIDE_BUCKETS})
     return out
 
 
-def _stats_for(images: list[dict], c: dict[str, np.ndarray]) -> dict[str, Any]:
-    person = c["iscrowd"] == 0
-    _, per_image = np.unique(c["image_id"][person], return_counts=True)
+def _stats_for(images, anns) -> dict[str, Any]:
+    """The stats row of one group: `images` and `anns` are frames of PersonSet.to_pandas()."""
+    persons = anns[anns["iscrowd"] == 0]
+    per_image = persons.groupby("image_id").size()
     n_images = len(images)
-    side = np.sqrt(c["w"][person] * c["h"][person])
+    n_persons = len(persons)
+    w, h = persons["w"].to_numpy(), persons["h"].to_numpy()
+    side = np.sqrt(w * h)
     row: dict[str, Any] = {
         "images": n_images,
-        "persons": int(person.sum()),
-        "dont_care": int((~person).sum()),
+        "persons": n_persons,
+        "dont_care": len(anns) - n_persons,
         "images_without_persons": n_images - len(per_image),
-        "persons_per_image": round(float(person.sum()) / n_images, 3) if n_images else 0.0,
+        "persons_per_image": round(float(n_persons) / n_images, 3) if n_images else 0.0,
         "max_persons_per_image": int(per_image.max()) if len(per_image) else 0,
     }
-    row.update(size_buckets(c["w"][person], c["h"][person]))
+    row.update(size_buckets(w, h))
     row["median_box_side"] = round(float(np.median(side)), 2) if len(side) else None
-    modalities: dict[str, int] = {}
-    alts = []
-    for im in images:
-        attrs = im.get("attributes", {})
-        m = attrs.get("modality", "?")
-        modalities[m] = modalities.get(m, 0) + 1
-        if isinstance(attrs.get("altitude_m"), (int, float)):
-            alts.append(float(attrs["altitude_m"]))
-    row["modality"] = ", ".join(f"{k}:{v}" for k, v in sorted(modalities.items()))
+    modalities = images["modality"].map(lambda m: "?" if m is None else m).value_counts()
+    alts = [float(a) for a in images["altitude_m"].tolist()
+            if isinstance(a, (int, float)) and not isinstance(a, bool) and not math.isnan(a)]
+    row["modality"] = ", ".join(f"{k}:{int(v)}" for k, v in sorted(modalities.items()))
     row["altitude_known"] = len(alts)
     row["altitude_min_m"] = round(min(alts), 2) if alts else None
     row["altitude_median_m"] = round(float(np.median(alts)), 2) if alts else None
@@ -125,15 +121,13 @@ def to_csv(rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
-def plot_box_sizes(coco: dict, path: str | Path, by: str = "source") -> Path:
+def plot_box_sizes(data: PersonSet | dict | str | Path, path: str | Path, by: str = "source") -> Path:
     """Histogram of person box side sqrt(w*h) per value of image attribute `by`, log-x, as PNG."""
     from .render import new_figure, write_figure
 
-    group_of = {im["id"]: str(im.get("attributes", {}).get(by, "?")) for im in coco["images"]}
-    sides: dict[str, list[float]] = {}
-    for a in coco["annotations"]:
-        if a.get("iscrowd", 0) == 0:
-            sides.setdefault(group_of.get(a["image_id"], "?"), []).append(math.sqrt(a["bbox"][2] * a["bbox"][3]))
+    sides = {key: side_length(group.boxes[group.persons])
+             for key, group in as_person_set(data).group_by(by).items()}
+    sides = {key: v for key, v in sides.items() if len(v)}
     fig, ax = new_figure((7, 4))
     bins = np.geomspace(1, 1024, 41)
     for name in sorted(sides):

@@ -20,7 +20,8 @@ from .errors import FlyposeError
 from .images import RootGuard, decode_check, header_size, safe_relative
 from .io import gc_paused, loads_json
 from .keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
-from .schema import finite_numbers, schema_errors
+from .core.records import finite_numbers
+from .schema import schema_errors
 
 ERROR, WARNING = "error", "warning"
 

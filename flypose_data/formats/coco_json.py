@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..io import read_json
 from ..ledger import Ledger
-from ..schema import finite_numbers
+from ..core.records import finite_numbers
 from ..source import SourceImage, SourceLayout, SourceObject
 
 NAME = "coco_json"

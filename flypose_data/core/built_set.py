@@ -1,0 +1,165 @@
+"""Where the images of a COCO file lie: a plain folder, or a build output read through its manifest.
+
+Both answer the same two questions, so every command that reads images takes either:
+`path(file_name)` (None for a name that is absolute or climbs out with '..') and `allows(path)`
+(the file, symlinks resolved, lies inside a root the user or the manifest named).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Protocol
+
+from ..errors import FlyposeError
+from ..images import RootGuard, safe_relative
+from ..io import read_json
+from .person_set import PersonSet
+
+MANIFEST = "manifest.json"
+
+
+class ImageLocator(Protocol):
+    def path(self, file_name: str) -> Path | None: ...
+
+    def allows(self, path: Path) -> bool: ...
+
+    def describe(self) -> str: ...
+
+
+def split_merged_name(file_name: str) -> tuple[str, str]:
+    """'source/split/rel/path.jpg' -> ('source/split', 'rel/path.jpg')."""
+    parts = file_name.split("/", 2)
+    if len(parts) != 3:
+        raise FlyposeError(f"image {file_name!r} is not named '<source>/<split>/<file>' as a built set's are")
+    return f"{parts[0]}/{parts[1]}", parts[2]
+
+
+def merged_image_path(roots: dict[str, Path], file_name: str) -> str:
+    """The real path of a merged set's image, from its prefix -> images root table (the one rule
+    for a built set's image paths: the build and `BuiltSet` both use it)."""
+    prefix, rel = split_merged_name(file_name)
+    return os.path.join(str(roots[prefix]), rel)
+
+
+def _manifest_roots(manifest: dict) -> list[Path]:
+    return [Path(r) for out in manifest.get("outputs", {}).values() for r in out.get("image_roots", {}).values()]
+
+
+class ImageFolder:
+    """Images named relative to one folder. When the folder is a build's `images/` tree
+    (`build --link` or `--copy`), a symlink in it may resolve into any image root its manifest
+    names; a link that leaves those roots is refused, as any link out of the folder is."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        manifest = self.root.parent / MANIFEST
+        also: list[Path] = []
+        if manifest.is_file():
+            data = read_json(manifest)
+            if isinstance(data, dict) and data.get("images_dir") == self.root.name:
+                also = _manifest_roots(data)
+        self.guard = RootGuard(self.root, *also)
+
+    def path(self, file_name: str) -> Path | None:
+        rel = safe_relative(file_name)
+        return None if rel is None else self.root / rel
+
+    def allows(self, path: Path) -> bool:
+        return self.guard.allows(path)
+
+    def describe(self) -> str:
+        return str(self.root)
+
+
+class BuiltSet:
+    """One output set of a build (`OUT_DIR` and a set name), with the real path of every image
+    through the manifest's image roots, whether it was built plain, `--link` or `--copy`."""
+
+    def __init__(self, out_dir: str | Path, name: str):
+        self.out_dir = Path(out_dir)
+        self.name = name
+        manifest_path = self.out_dir / MANIFEST
+        if not manifest_path.is_file():
+            raise FlyposeError(f"{self.out_dir}: no {MANIFEST}; not a build output folder "
+                               "(run 'flypose-data build RECIPE -o OUT_DIR')")
+        self.manifest: dict[str, Any] = read_json(manifest_path)
+        outputs = self.manifest.get("outputs", {})
+        if name not in outputs:
+            raise FlyposeError(f"{manifest_path}: no output set {name!r}; the sets are {', '.join(sorted(outputs))}")
+        self.entry: dict[str, Any] = outputs[name]
+        self.roots: dict[str, Path] = {k: Path(v) for k, v in self.entry.get("image_roots", {}).items()}
+        self.guard = RootGuard(*self.roots.values()) if self.roots else None
+
+    @classmethod
+    def find(cls, path: str | Path) -> "BuiltSet | None":
+        """The built set whose file `path` is (a manifest beside it lists it), or None."""
+        path = Path(path)
+        manifest = path.parent / MANIFEST
+        if not manifest.is_file():
+            return None
+        data = read_json(manifest)
+        if not isinstance(data, dict):
+            return None
+        for name, out in data.get("outputs", {}).items():
+            if isinstance(out, dict) and out.get("file") == path.name:
+                return cls(path.parent, name)
+        return None
+
+    @classmethod
+    def open(cls, path: str | Path, name: str | None = None) -> "BuiltSet":
+        """`open('build/sample', 'train')` or `open('build/sample/train.json')`."""
+        path = Path(path)
+        if name is not None:
+            return cls(path, name)
+        found = cls.find(path)
+        if found is None:
+            raise FlyposeError(f"{path}: not an output set of a build (no {MANIFEST} beside it lists it)")
+        return found
+
+    @property
+    def file(self) -> Path:
+        return self.out_dir / self.entry["file"]
+
+    @property
+    def role(self) -> str:
+        return self.entry.get("role", "train")
+
+    @property
+    def images_dir(self) -> Path | None:
+        """OUT/images when the build made a `--link` or `--copy` tree."""
+        d = self.manifest.get("images_dir")
+        return self.out_dir / d if d else None
+
+    def load(self, strict: bool = True) -> PersonSet:
+        return PersonSet.from_coco(self.file, strict=strict)
+
+    def path(self, file_name: str) -> Path | None:
+        rel = safe_relative(file_name)
+        if rel is None or rel != file_name:
+            return None
+        prefix, _ = split_merged_name(file_name)
+        if prefix not in self.roots:
+            raise FlyposeError(f"{self.file}: image {file_name!r} has no image root in {self.out_dir / MANIFEST}")
+        return Path(merged_image_path(self.roots, file_name))
+
+    def allows(self, path: Path) -> bool:
+        return self.guard is not None and self.guard.allows(path)
+
+    def describe(self) -> str:
+        return f"the image roots of {self.out_dir / MANIFEST}"
+
+    def image_paths(self, persons: PersonSet | None = None) -> list[Path | None]:
+        """The real path of every image of the set (or of `persons`), in image order."""
+        ps = persons if persons is not None else self.load()
+        return [self.path(n) for n in ps.file_names]
+
+
+def locate_images(dataset: str | Path | None, images_root: str | Path | None) -> ImageLocator | None:
+    """The images of `dataset`: under `images_root` when one is given, else through the manifest
+    when `dataset` is a built set's file, else None."""
+    if images_root is not None:
+        return ImageFolder(images_root)
+    if dataset is not None and not isinstance(dataset, dict):
+        return BuiltSet.find(dataset)
+    return None

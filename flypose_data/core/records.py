@@ -1,0 +1,76 @@
+"""The shape of one COCO record, checked fast (mirrors schemas/coco-person.schema.json).
+
+Shared by the `PersonSet` loader (which refuses the first bad record by its JSON path) and
+`validate` (which reports every bad record and carries on).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+
+def is_int(v: Any) -> bool:
+    """An integer that is not a bool (JSON true/false load as bools)."""
+    return type(v) is int
+
+
+def is_number(v: Any) -> bool:
+    return (type(v) is int or type(v) is float) and math.isfinite(v)
+
+
+def finite_numbers(values: list) -> bool:
+    """A list of finite numbers. Summing raises on non-numbers and the sum of finite numbers is
+    finite (inf - inf is NaN): one C loop instead of a check per element. JSON true/false pass as 1/0."""
+    try:
+        return math.isfinite(sum(values))
+    except TypeError:
+        return False
+
+
+def image_problem(im: Any, require_int_size: bool = True) -> str | None:
+    """What is wrong with one image record, or None. Field names are in the message.
+    `require_int_size=False` accepts a missing size and float sizes (plain COCO from other tools)."""
+    if type(im) is not dict:
+        return "expected an object"
+    if not is_int(im.get("id")):
+        return "id: expected an integer"
+    if type(im.get("file_name")) is not str or im["file_name"] == "":
+        return "file_name: expected a non-empty string"
+    for key in ("width", "height"):
+        v = im.get(key)
+        if v is None and not require_int_size:
+            continue  # plain COCO from other tools may leave the size out
+        ok = is_int(v) if require_int_size else is_number(v)
+        if not ok or v < 1:
+            return f"{key}: expected a positive integer"
+    if type(im.get("attributes", {})) is not dict:
+        return "attributes: expected an object"
+    return None
+
+
+def annotation_problem(a: Any, require_area: bool = True) -> str | None:
+    """What is wrong with one annotation record, or None. `require_area=False` accepts records
+    without `area` and `iscrowd` (plain COCO from other tools; the loader fills them in)."""
+    if type(a) is not dict:
+        return "expected an object"
+    for key in ("id", "image_id", "category_id"):
+        if not is_int(a.get(key)):
+            return f"{key}: expected an integer"
+    b = a.get("bbox")
+    if type(b) is not list or len(b) != 4 or not finite_numbers(b):
+        return "bbox: expected [x, y, w, h], four finite numbers"
+    if "area" in a or require_area:
+        if not is_number(a.get("area")) or a["area"] < 0:
+            return "area: expected a finite number >= 0"
+    if "iscrowd" in a or require_area:
+        if type(a.get("iscrowd")) is not int or a["iscrowd"] not in (0, 1):
+            return "iscrowd: expected 0 or 1"
+    k = a.get("keypoints")
+    if k is not None and (type(k) is not list or not finite_numbers(k)):
+        return "keypoints: expected a list of finite numbers"
+    if "num_keypoints" in a and not (is_int(a["num_keypoints"]) and a["num_keypoints"] >= 0):
+        return "num_keypoints: expected an integer >= 0"
+    if type(a.get("attributes", {})) is not dict:
+        return "attributes: expected an object"
+    return None
