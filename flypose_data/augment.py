@@ -28,7 +28,8 @@ from albumentations.augmentations.geometric import functional as fgeometric
 from albumentations.core.transforms_interface import DualTransform, ImageOnlyTransform
 
 from .errors import FlyposeError
-from .keypoints import NUM_KEYPOINTS, flip_permutation
+from .core.geometry import keypoints_to_box, num_keypoints
+from .core.keypoints import NUM_KEYPOINTS, flip_permutation
 
 VISIBILITY_FIELD = "keypoint_visibility"
 BBOX_ID_FIELD = "bbox_ids"
@@ -412,15 +413,9 @@ def apply_to_annotations(transform: A.Compose, image: np.ndarray, annotations: l
             block = slice(i * NUM_KEYPOINTS, (i + 1) * NUM_KEYPOINTS)
             kp = np.concatenate([pts[block], vis[block, None]], axis=1)
             ann["keypoints"] = [float(v) for v in kp.ravel()]
-            ann["num_keypoints"] = int((kp[:, 2] > 0).sum())
-            shown = kp[kp[:, 2] > 0]
-            if box_from_keypoints and len(shown) >= 2:
-                x0, y0 = shown[:, :2].min(0)
-                x1, y1 = shown[:, :2].max(0)
-                mx, my = margin * (x1 - x0), margin * (y1 - y0)
-                x0, y0 = max(0.0, x0 - mx), max(0.0, y0 - my)
-                x1, y1 = min(float(w), x1 + mx), min(float(h), y1 + my)
-                ann["bbox"] = [float(x0), float(y0), float(x1 - x0), float(y1 - y0)]
+            ann["num_keypoints"] = int(num_keypoints(kp[None])[0])
+            if box_from_keypoints and ann["num_keypoints"] >= 2:
+                ann["bbox"] = keypoints_to_box(kp[None], margin, w, h)[0].tolist()
         ann["area"] = ann["bbox"][2] * ann["bbox"][3]
         anns.append(ann)
     return AugmentedSample(image=img, annotations=anns, keypoints_outside=int(outside.sum()),

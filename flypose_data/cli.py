@@ -165,12 +165,12 @@ def build_cmd(recipe, out_dir, link, copy, hash_images, strict, quiet):
 @click.option("--plot", "plot_path", type=click.Path(path_type=Path), help="PNG of the box-size distribution.")
 def stats_cmd(file, by, csv_path, json_path, plot_path):
     """Images, persons, don't-care regions, box sizes, modality and altitude of a COCO person FILE."""
-    from .coco import load_coco
+    from .core import PersonSet
     from .io import atomic_write_bytes, write_json
     from .stats import compute_stats, format_table, plot_box_sizes, to_csv
 
-    coco = load_coco(file)
-    rows = compute_stats(coco, by=by)
+    persons = PersonSet.from_coco(file)
+    rows = compute_stats(persons, by=by)
     click.echo(format_table(rows))
     if csv_path:
         atomic_write_bytes(csv_path, to_csv(rows).encode())
@@ -179,7 +179,7 @@ def stats_cmd(file, by, csv_path, json_path, plot_path):
         write_json(json_path, rows, indent=True)
         click.echo(f"json {json_path}")
     if plot_path:
-        plot_box_sizes(coco, plot_path, by=by or "source")
+        plot_box_sizes(persons, plot_path, by=by or "source")
         click.echo(f"plot {plot_path}")
 
 
@@ -221,7 +221,8 @@ def eval_table_cmd(suite, fmt):
 
 @main.command("augment-preview")
 @click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--images-root", required=True, type=click.Path(path_type=Path), help="Folder the file_names are relative to.")
+@click.option("--images-root", type=click.Path(path_type=Path),
+              help="Folder the file_names are relative to (not needed for a built set's file).")
 @click.option("--preset", default="aerial_pose", show_default=True, help="aerial_pose, aerial_detection, or a YAML file.")
 @click.option("-n", "n", default=16, show_default=True, help="Samples (persons for pose presets, images otherwise).")
 @click.option("--seed", default=0, show_default=True)
@@ -235,7 +236,8 @@ def augment_preview_cmd(dataset, images_root, preset, n, seed, output):
 
 @main.command("validate")
 @click.argument("file", type=click.Path(path_type=Path))
-@click.option("--images-root", type=click.Path(path_type=Path), help="Also check the image files.")
+@click.option("--images-root", type=click.Path(path_type=Path),
+              help="Also check the image files (a built set's file finds them through its manifest).")
 @click.option("--margin", default=0.1, show_default=True, help="kpt.outside_box tolerance, as a fraction of the box.")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), help="Write every finding as JSON.")
 @click.option("--fix", "fix_path", type=click.Path(path_type=Path), help="Write a copy with the safe repairs applied.")
@@ -264,7 +266,8 @@ def release_group() -> None:
 @release_group.command("build")
 @click.argument("release_yaml", type=click.Path(path_type=Path))
 @click.option("--annotations", required=True, type=click.Path(path_type=Path), help="The hand annotations (COCO).")
-@click.option("--images", "images_dir", required=True, type=click.Path(path_type=Path), help="Folder of the images.")
+@click.option("--images", "images_dir", type=click.Path(path_type=Path),
+              help="Folder of the images (not needed when --annotations is a built set's file).")
 @click.option("-o", "--output", "dist", required=True, type=click.Path(path_type=Path), help="dist/ folder.")
 def release_build_cmd(release_yaml, annotations, images_dir, dist):
     """Validate, normalise and package a release: folder, datasheet, Croissant, SHA256SUMS, zip."""

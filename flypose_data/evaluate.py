@@ -43,10 +43,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .coco import load_coco
 from .errors import FlyposeError
 from .io import gc_paused, read_json, read_yaml
 from .core.geometry import COCO_SIZE_RANGES, TINY_RANGE, TINY_SIZE_RANGES, area_ranges
+from .core.person_set import PersonSet
 from .core.keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
 from .core.records import finite_numbers
 
@@ -102,8 +102,10 @@ class EvalResult:
 
 
 def _load(obj: Any, what: str) -> Any:
+    """Ground truth through the PersonSet loader (the first bad record is an error naming its JSON
+    path; any categories, duplicate ids as pycocotools takes them); results as plain JSON."""
     if isinstance(obj, (str, Path)):
-        return load_coco(obj) if what == "gt" else read_json(obj)
+        return PersonSet.from_coco(obj, strict=False).to_coco() if what == "gt" else read_json(obj)
     return obj
 
 

@@ -8,49 +8,52 @@ import cv2
 import numpy as np
 
 from .augment import TopDownAffine, apply_to_annotations, load_preset
-from .coco import load_coco
+from .core.built_set import ImageLocator, locate_images
+from .core.person_set import PersonSet
 from .errors import FlyposeError
-from .images import safe_relative
 from .render import draw_annotations, fit_tile, grid, label, write_png
 
 POSE_TILE = (192, 256)
 DETECTION_TILE = (320, 240)
 
 
-def _read(root: Path, file_name: str) -> np.ndarray:
-    # The name must stay under the root; symlinks in the root are followed (a `build --link` tree
-    # is made of them), as a training job pointed at that folder would.
-    rel = safe_relative(file_name)
-    if rel is None:
-        raise FlyposeError(f"image {file_name!r} is absolute or climbs out of the images root {root}; refused")
-    path = root / rel
+def _read(images: ImageLocator, file_name: str) -> np.ndarray:
+    # The name must stay under the root; symlinks are followed where they stay inside the roots
+    # (a `build --link` tree is made of links into the roots its manifest names).
+    path = images.path(file_name)
+    if path is None:
+        raise FlyposeError(f"image {file_name!r} is absolute or climbs out of {images.describe()}; refused")
+    if path.exists() and not images.allows(path):
+        raise FlyposeError(f"{path} resolves outside {images.describe()}; refused")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise FlyposeError(f"{path}: image not found or unreadable (check --images-root)")
     return img
 
 
-def preview(dataset: str | Path, images_root: str | Path, preset: str = "aerial_pose", n: int = 16,
+def preview(dataset: str | Path, images_root: str | Path | None = None, preset: str = "aerial_pose", n: int = 16,
             seed: int = 0) -> np.ndarray:
     """A grid: for each of the first `n` samples, the input with its labels and the augmented result.
 
     Pose presets (those holding a TopDownAffine) work per person, detection presets per image.
+    Images are read under `images_root`, or through the build manifest for a built set's file.
     """
-    coco = load_coco(dataset)
-    root = Path(images_root)
+    persons = PersonSet.from_coco(dataset).unique_images()
+    images = locate_images(dataset, images_root)
+    if images is None:
+        raise FlyposeError(f"{dataset}: where are its images? pass --images-root DIR")
     transform = load_preset(preset, seed=seed)
     crops = [t for t in transform.transforms if isinstance(t, TopDownAffine)]
     per_person = bool(crops)
     plain_crop = _plain_crop(crops[0].input_size) if crops else None
-    by_image: dict[int, list[dict]] = {}
-    for a in coco["annotations"]:
-        by_image.setdefault(a["image_id"], []).append(a)
+    rows_of = persons.by_image()
     tiles: list[np.ndarray] = []
-    for im in sorted(coco["images"], key=lambda i: i["id"]):
-        anns = by_image.get(im["id"], [])
+    for k in np.argsort(persons.image_ids, kind="stable").tolist():
+        im = persons.images[k]
+        anns = [persons.annotation_records[r] for r in rows_of[im.id].tolist()]
         if not anns:
             continue
-        img = _read(root, im["file_name"])
+        img = _read(images, im.file_name)
         if per_person:
             for a in anns:
                 if a.get("iscrowd") or len(tiles) >= 2 * n:
@@ -81,6 +84,6 @@ def _plain_crop(size: tuple[int, int]):
     return A.Compose([TopDownAffine(input_size=size)], bbox_params=bbox_params(), keypoint_params=keypoint_params())
 
 
-def write_preview(dataset: str | Path, images_root: str | Path, out: str | Path, preset: str = "aerial_pose",
+def write_preview(dataset: str | Path, images_root: str | Path | None, out: str | Path, preset: str = "aerial_pose",
                   n: int = 16, seed: int = 0) -> Path:
     return write_png(out, preview(dataset, images_root, preset, n, seed))

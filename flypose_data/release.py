@@ -23,9 +23,12 @@ from typing import Any, Iterator
 import numpy as np
 
 from . import __version__
-from .coco import load_coco
+from .core.built_set import ImageFolder, ImageLocator, locate_images
+from .core.geometry import iou_matrix, num_keypoints
+from .core.keypoints import KEYPOINT_NAMES
+from .core.person_set import PersonSet, bin_label, coco_document
 from .errors import FlyposeError
-from .images import RootGuard, safe_relative
+from .images import safe_relative
 from .io import (
     atomic_write_bytes,
     dumps_json,
@@ -33,7 +36,6 @@ from .io import (
     sha256_bytes,
     sha256_file,
 )
-from .keypoints import KEYPOINT_NAMES, PERSON_CATEGORY
 from .schema import read_checked_yaml, schema_errors
 from .stats import size_buckets
 from .validate import Report, format_report, validate
@@ -105,9 +107,9 @@ def load_release(path: str | Path) -> ReleaseMeta:
 # ---------------------------------------------------------------- build
 
 
-def normalise(coco: dict, meta: ReleaseMeta) -> dict:
+def normalise(persons: PersonSet, meta: ReleaseMeta) -> dict:
     """The release's COCO person file: one category, ids by file name, area = w*h, attributes attached."""
-    images = sorted(coco["images"], key=lambda im: im["file_name"])  # names are unique (_collect_images)
+    images = sorted(persons.image_records, key=lambda im: im["file_name"])  # names are unique (_collect_images)
     names = [im["file_name"] for im in images]
     missing = [n for n in names if n not in meta.attributes]
     if missing:
@@ -117,7 +119,7 @@ def normalise(coco: dict, meta: ReleaseMeta) -> dict:
     out_images = [{"id": new_id[im["id"]], "file_name": im["file_name"], "width": im["width"], "height": im["height"],
                    "attributes": {**im.get("attributes", {}), **meta.attributes[im["file_name"]],
                                   "original_id": im["id"]}} for im in images]
-    anns = sorted(coco["annotations"], key=lambda a: (new_id[a["image_id"]], a["id"]))
+    anns = sorted(persons.annotation_records, key=lambda a: (new_id[a["image_id"]], a["id"]))
     out_anns = []
     for a in anns:
         x, y, w, h = (float(v) for v in a["bbox"])
@@ -126,47 +128,44 @@ def normalise(coco: dict, meta: ReleaseMeta) -> dict:
                "attributes": {**a.get("attributes", {}), "original_id": a["id"]}}
         if a.get("keypoints") is not None:
             ann["keypoints"] = [float(v) if i % 3 != 2 else int(v) for i, v in enumerate(a["keypoints"])]
-            ann["num_keypoints"] = int(a.get("num_keypoints", sum(1 for v in a["keypoints"][2::3] if v > 0)))
+            ann["num_keypoints"] = int(a.get("num_keypoints", num_keypoints(a["keypoints"])))
         out_anns.append(ann)
-    return {
-        "info": {"description": meta.data["description"], "version": meta.version, "name": meta.name,
-                 "flypose": {"tool_version": __version__, "area_rule": "area = w * h of the box"}},
-        "licenses": [{"id": 1, "name": meta.data["licence"]["name"], "url": meta.data["licence"]["url"]}],
-        "categories": [PERSON_CATEGORY],
-        "images": out_images,
-        "annotations": out_anns,
-    }
+    return coco_document(
+        out_images, out_anns,
+        info={"description": meta.data["description"], "version": meta.version, "name": meta.name,
+              "flypose": {"tool_version": __version__, "area_rule": "area = w * h of the box"}},
+        licenses=[{"id": 1, "name": meta.data["licence"]["name"], "url": meta.data["licence"]["url"]}])
 
 
-def release_stats(coco: dict) -> dict[str, Any]:
-    persons = [a for a in coco["annotations"] if not a["iscrowd"]]
-    alts = [im["attributes"]["altitude_m"] for im in coco["images"]]
-    vis = np.zeros((len(KEYPOINT_NAMES), 3), int)
-    for a in persons:
-        for k, v in enumerate(a.get("keypoints", [0] * 51)[2::3]):
-            vis[k, int(v)] += 1
-    boxes = np.array([a["bbox"] for a in persons], np.float64).reshape(-1, 4)
+ALTITUDE_BINS = (0, 10, 20, 30, 40, 50)  # m; the last bin is '>= 50 m'
+
+
+def release_stats(coco: dict | PersonSet) -> dict[str, Any]:
+    ps = coco if isinstance(coco, PersonSet) else PersonSet.from_coco(coco)
+    persons = ps.subset(annotations=ps.persons)
+    alts = [float(a) for a in ps.image_attribute("altitude_m")]
+    v = persons.keypoints[:, :, 2].astype(np.int64)  # persons without keypoints count as v=0 throughout
+    vis = np.stack([(v == k).sum(0) for k in range(3)], axis=1)
+    altitude = ps.group_by("altitude_m", bins=ALTITUDE_BINS, unit="m")
+    edges = list(ALTITUDE_BINS) + [float("inf")]
     return {
-        "images": len(coco["images"]), "persons": len(persons), "dont_care": len(coco["annotations"]) - len(persons),
+        "images": len(ps), "persons": len(persons.annotation_records),
+        "dont_care": len(ps.annotation_records) - len(persons.annotation_records),
         "labelled_keypoints": int(vis[:, 1:].sum()),
         "altitude_m": {"min": min(alts), "median": float(np.median(alts)), "max": max(alts),
-                       "bins": _altitude_bins(alts)},
-        "background": dict(sorted(Counter(im["attributes"]["background"] for im in coco["images"]).items())),
-        "viewpoint": dict(sorted(Counter(im["attributes"]["viewpoint"] for im in coco["images"]).items())),
-        "collection": dict(sorted(Counter(im["attributes"]["collection"] for im in coco["images"]).items())),
+                       "bins": {label: len(altitude[label]) if label in altitude else 0
+                                for label in (bin_label(lo, hi, "m") for lo, hi in zip(edges, edges[1:]))}},
+        "background": _counts(ps.image_attribute("background")),
+        "viewpoint": _counts(ps.image_attribute("viewpoint")),
+        "collection": _counts(ps.image_attribute("collection")),
         "keypoint_visibility": {KEYPOINT_NAMES[k]: {"v0": int(vis[k, 0]), "v1": int(vis[k, 1]), "v2": int(vis[k, 2])}
                                 for k in range(len(KEYPOINT_NAMES))},
-        "box_sizes": size_buckets(boxes[:, 2], boxes[:, 3], side_prefix="side_"),
+        "box_sizes": size_buckets(persons.boxes[:, 2], persons.boxes[:, 3], side_prefix="side_"),
     }
 
 
-def _altitude_bins(alts: list[float]) -> dict[str, int]:
-    edges = [0, 10, 20, 30, 40, 50, float("inf")]
-    out = {}
-    for lo, hi in zip(edges, edges[1:]):
-        label = f"{lo:g}-{hi:g} m" if hi != float("inf") else f">= {lo:g} m"
-        out[label] = sum(1 for a in alts if lo <= a < hi)
-    return out
+def _counts(values: list) -> dict[str, int]:
+    return dict(sorted(Counter(values).items()))
 
 
 def _table(rows: dict[str, Any], header: tuple[str, str]) -> str:
@@ -264,28 +263,25 @@ def croissant(meta: ReleaseMeta, files: dict[str, bytes], image_ext: set[str]) -
     return doc
 
 
-def _collect_images(coco: dict, images_dir: Path) -> dict[str, Path]:
-    root = images_dir.resolve()
-    if not root.is_dir():
-        raise FlyposeError(f"--images {images_dir}: not a folder")
+def _collect_images(images: list, locator: ImageLocator) -> dict[str, Path]:
+    """file_name -> image path, each checked: a clean relative name, present, inside the roots."""
     out = {}
-    if not all(isinstance(im, dict) and isinstance(im.get("file_name"), str) for im in coco["images"]):
+    if not all(isinstance(im, dict) and isinstance(im.get("file_name"), str) for im in images):
         raise FlyposeError("every image record needs a file_name string; run 'flypose-data validate' on the annotations")
-    names = Counter(im["file_name"] for im in coco["images"])
+    names = Counter(im["file_name"] for im in images)
     twice = [n for n, c in names.items() if c > 1]
     if twice:
         raise FlyposeError(f"image {twice[0]!r} is listed twice in the annotations; each image once")
-    guard = RootGuard(images_dir)
-    for im in coco["images"]:
+    for im in images:
         rel = safe_relative(im["file_name"])
-        if rel is None or rel != im["file_name"]:
+        src = locator.path(im["file_name"]) if rel == im["file_name"] else None
+        if src is None:
             raise FlyposeError(f"image file_name {im['file_name']!r} is absolute, climbs out with '..' or is not "
                                "a clean relative POSIX path; refused")
-        src = images_dir / rel
         if not src.is_file():
-            raise FlyposeError(f"image {rel!r} not found under {images_dir}")
-        if not guard.allows(src):
-            raise FlyposeError(f"image {rel!r} is a symlink that points out of {images_dir}; refused")
+            raise FlyposeError(f"image {rel!r} not found under {locator.describe()}")
+        if not locator.allows(src):
+            raise FlyposeError(f"image {rel!r} is a symlink that points out of {locator.describe()}; refused")
         out[rel] = src
     return out
 
@@ -321,8 +317,10 @@ class BuiltRelease:
     report: Report
 
 
-def build_release(release_yaml: str | Path, annotations: str | Path, images_dir: str | Path,
+def build_release(release_yaml: str | Path, annotations: str | Path, images_dir: str | Path | None,
                   dist: str | Path) -> BuiltRelease:
+    """A release folder and zip from hand annotations and their images (`images_dir`, or, for a
+    built set's file, the images its build manifest names)."""
     meta = load_release(release_yaml)
     dist = Path(dist)
     folder = dist / meta.folder
@@ -330,13 +328,20 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
     if folder.exists() or zip_path.exists():
         raise FlyposeError(f"{folder} already exists: version {meta.version} was built before; bump 'version' "
                            f"in {meta.path} (releases are never overwritten)")
-    coco = load_coco(annotations)
-    sources = _collect_images(coco, Path(images_dir))  # path safety first: nothing outside is read
-    report = validate(coco, Report(str(annotations)), images_root=images_dir)
+    coco = read_json(annotations)
+    if not isinstance(coco, dict) or not isinstance(coco.get("images"), list):
+        raise FlyposeError(f"{annotations}: not a COCO file (expected an object with an 'images' list)")
+    locator = locate_images(annotations, images_dir)
+    if locator is None:
+        raise FlyposeError(f"{annotations}: where are its images? pass --images DIR")
+    if images_dir is not None and not Path(images_dir).is_dir():
+        raise FlyposeError(f"--images {images_dir}: not a folder")
+    sources = _collect_images(coco["images"], locator)  # path safety first: nothing outside is read
+    report = validate(coco, Report(str(annotations)), images=locator)
     if report.errors or report.unusable:
         raise FlyposeError(f"{annotations}: validation found {report.errors} error(s); the release is blocked.\n"
                            + format_report(report))
-    normal = normalise(coco, meta)
+    normal = normalise(PersonSet.from_coco(coco), meta)
     stats = release_stats(normal)
     expected = meta.data.get("expected", {})
     for key in ("images", "persons"):
@@ -463,7 +468,7 @@ def verify_release(path: str | Path) -> Verification:
             coco = read_json(ann)
             for msg in schema_errors("coco-person", coco)[:10]:
                 problems.append(f"annotations.json schema: {msg}")
-            report = validate(coco, Report("annotations.json"), images_root=folder / "images")
+            report = validate(coco, Report("annotations.json"), images=ImageFolder(folder / "images"))
             if report.errors:
                 problems.append(f"annotations.json: validate found {report.errors} error(s)")
             if _croissant_available():
@@ -498,14 +503,6 @@ def _check_croissant(folder: Path, coco: dict) -> list[str]:
     if n != len(coco["images"]):
         return [f"croissant.json: {n} image records, annotations.json has {len(coco['images'])} images"]
     return []
-
-
-def _iou(a: list[float], b: list[float]) -> float:
-    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = a[2] * a[3] + b[2] * b[3] - inter
-    return inter / union if union > 0 else 0.0
 
 
 def _release_attributes(image: dict) -> dict:
@@ -545,8 +542,8 @@ def diff_releases(old: str | Path, new: str | Path) -> dict[str, Any]:
     a_anns, b_anns = by_name(a), by_name(b)
     for name in sorted(set(a_anns) | set(b_anns)):
         olds, news = list(a_anns.get(name, [])), list(b_anns.get(name, []))
-        pairs = sorted(((_iou(o["bbox"], n["bbox"]), i, j) for i, o in enumerate(olds) for j, n in enumerate(news)),
-                       reverse=True)
+        ious = iou_matrix([o["bbox"] for o in olds], [n["bbox"] for n in news]).tolist()
+        pairs = sorted(((ious[i][j], i, j) for i in range(len(olds)) for j in range(len(news))), reverse=True)
         used_o, used_n = set(), set()
         for iou, i, j in pairs:
             if iou < 0.5 or i in used_o or j in used_n:

@@ -6,8 +6,6 @@ The finding codes are listed in CODES; the README documents each.
 
 from __future__ import annotations
 
-import itertools
-import math
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,12 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from .coco import save_coco
+from .core.built_set import ImageLocator, locate_images
+from .core.geometry import clip_xywh, iou_pairs, num_keypoints
+from .core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
+from .core.person_set import PersonSet
+from .core.records import annotation_problem, image_problem, is_number
 from .errors import FlyposeError
-from .images import RootGuard, decode_check, header_size, safe_relative
-from .io import gc_paused, loads_json
-from .keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
-from .core.records import finite_numbers
+from .images import decode_check, header_size
+from .io import gc_paused, loads_json, write_json
 from .schema import schema_errors
 
 ERROR, WARNING = "error", "warning"
@@ -100,37 +100,6 @@ class Report:
         return {"findings": [f.to_dict() for f in self.findings], "counts": self.counts}
 
 
-# ---------------------------------------------------------------- record shape (mirrors the schema)
-
-
-def _is_int(v) -> bool:
-    return type(v) is int
-
-
-def _is_num(v) -> bool:
-    return (type(v) is int or type(v) is float) and math.isfinite(v)
-
-
-def _image_ok(im) -> bool:
-    return (type(im) is dict and _is_int(im.get("id")) and type(im.get("file_name")) is str and im["file_name"] != ""
-            and _is_int(im.get("width")) and im["width"] >= 1 and _is_int(im.get("height")) and im["height"] >= 1
-            and type(im.get("attributes", {})) is dict)
-
-
-def _ann_ok(a) -> bool:
-    if type(a) is not dict:
-        return False
-    b = a.get("bbox")
-    k = a.get("keypoints")
-    return (_is_int(a.get("id")) and _is_int(a.get("image_id")) and _is_int(a.get("category_id"))
-            and type(b) is list and len(b) == 4 and finite_numbers(b)
-            and _is_num(a.get("area")) and a["area"] >= 0 and a.get("iscrowd") in (0, 1)
-            and type(a.get("iscrowd")) is int
-            and (k is None or (type(k) is list and finite_numbers(k)))
-            and ("num_keypoints" not in a or (_is_int(a["num_keypoints"]) and a["num_keypoints"] >= 0))
-            and type(a.get("attributes", {})) is dict)
-
-
 def _schema_messages(kind: str, record: Any) -> str:
     """The schema's own words for one bad record (run only on records the fast check rejected)."""
     doc = {"images": [record] if kind == "images" else [], "annotations": [record] if kind == "annotations" else [],
@@ -157,7 +126,11 @@ def _well_formed(kind: str, records: list, ok, report: Report) -> list[dict]:
 
 
 def validate_file(path: str | Path, images_root: str | Path | None = None, margin: float = 0.1) -> tuple[Report, dict | None]:
-    """Read and validate one file. Returns the report and the parsed data (None when unusable)."""
+    """Read and validate one file. Returns the report and the parsed data (None when unusable).
+
+    The image files are checked under `images_root`, or, for a built set's file, through its
+    build manifest (no `images_root` needed).
+    """
     path = Path(path)
     report = Report(source=str(path))
     try:
@@ -171,12 +144,14 @@ def validate_file(path: str | Path, images_root: str | Path | None = None, margi
             report.add("json.invalid", str(exc))
             report.unusable = True
             return report, None
-        validate(data, report, images_root=images_root, margin=margin)
+        validate(data, report, images=locate_images(path, images_root), margin=margin)
     return report, (None if report.unusable else data)
 
 
-def validate(data: Any, report: Report, images_root: str | Path | None = None, margin: float = 0.1) -> Report:
-    """All checks on parsed COCO data, appended to `report`."""
+def validate(data: Any, report: Report, images_root: str | Path | None = None, margin: float = 0.1,
+             images: ImageLocator | None = None) -> Report:
+    """All checks on parsed COCO data, appended to `report`. Image files are checked when
+    `images_root` or an `images` locator (a BuiltSet, an ImageFolder) is given."""
     if not isinstance(data, dict):
         report.add("schema.violation", "top level: expected an object with images, annotations, categories")
         report.unusable = True
@@ -189,18 +164,22 @@ def validate(data: Any, report: Report, images_root: str | Path | None = None, m
     for msg in schema_errors("coco-person", {"images": [], "annotations": [], "categories": data["categories"]}):
         report.add("schema.violation", f"categories: {msg}")
 
-    images = _well_formed("images", data["images"], _image_ok, report)
-    anns = _well_formed("annotations", data["annotations"], _ann_ok, report)
+    images_ok = _well_formed("images", data["images"], lambda r: image_problem(r) is None, report)
+    anns_ok = _well_formed("annotations", data["annotations"], lambda r: annotation_problem(r) is None, report)
+    # Every well-formed record goes into the set, dangling and duplicated ids too: they are findings.
+    persons = PersonSet(images_ok, anns_ok, data, source=report.source, strict=False)
 
-    pose = _check_categories(data["categories"], report) or any("keypoints" in a for a in anns)
-    _check_ids(images, anns, data["categories"], report)
-    by_id = {im["id"]: im for im in images}
-    _check_boxes(anns, by_id, report)
+    pose = _check_categories(data["categories"], report) or persons.has_keypoints.any() or any(
+        "keypoints" in a for a in anns_ok)
+    _check_ids(persons, data["categories"], report)
+    _check_boxes(persons, report)
     if pose:
-        _check_keypoints(anns, by_id, report, margin)
-    _check_images_without_annotations(images, anns, report)
-    if images_root is not None:
-        _check_image_files(images, Path(images_root), report)
+        _check_keypoints(persons, report, margin)
+    _check_images_without_annotations(persons, report)
+    if images is None and images_root is not None:
+        images = locate_images(None, images_root)
+    if images is not None:
+        _check_image_files(persons, images, report)
     return report
 
 
@@ -219,7 +198,8 @@ def _check_categories(categories: list, report: Report) -> bool:
     return pose
 
 
-def _check_ids(images: list, anns: list, categories: list, report: Report) -> None:
+def _check_ids(persons: PersonSet, categories: list, report: Report) -> None:
+    images, anns = persons.image_records, persons.annotation_records
     for code, records in (("id.duplicate_image", images), ("id.duplicate_annotation", anns)):
         seen: set = set()
         for r in records:
@@ -227,43 +207,46 @@ def _check_ids(images: list, anns: list, categories: list, report: Report) -> No
                 kw = {"image_id": r["id"]} if code == "id.duplicate_image" else {"annotation_id": r["id"], "image_id": r["image_id"]}
                 report.add(code, f"id {r['id']} is used more than once", **kw)
             seen.add(r["id"])
-    image_ids = {im["id"] for im in images}
     cat_ids = {c.get("id") for c in categories if isinstance(c, dict)}
-    for a in anns:
-        if a["image_id"] not in image_ids:
-            report.add("ann.dangling_image", f"image_id {a['image_id']} is not in images[]",
-                       image_id=a["image_id"], annotation_id=a["id"])
-        if a["category_id"] not in cat_ids:
-            report.add("ann.category_unknown", f"category_id {a['category_id']} is not in categories[]",
-                       image_id=a["image_id"], annotation_id=a["id"])
+    for i in np.flatnonzero(persons.image_index < 0).tolist():
+        a = anns[i]
+        report.add("ann.dangling_image", f"image_id {a['image_id']} is not in images[]",
+                   image_id=a["image_id"], annotation_id=a["id"])
+    for i in np.flatnonzero(~np.isin(persons.category_ids, list(cat_ids))).tolist():
+        a = anns[i]
+        report.add("ann.category_unknown", f"category_id {a['category_id']} is not in categories[]",
+                   image_id=a["image_id"], annotation_id=a["id"])
 
 
-def _sizes(anns: list, by_id: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per annotation: image width, height (NaN when dangling), and a mask of known images."""
-    n = len(anns)
-    w = np.full(n, np.nan)
-    h = np.full(n, np.nan)
-    for i, a in enumerate(anns):
-        im = by_id.get(a["image_id"])
-        if im is not None:
-            w[i], h[i] = im["width"], im["height"]
-    return w, h, ~np.isnan(w)
+def _image_sizes(persons: PersonSet, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per annotation (or per row of `rows`): image width, height (NaN when dangling), and a mask
+    of known images."""
+    idx = persons.image_index if rows is None else persons.image_index[rows]
+    known = idx >= 0
+    wh = np.full((len(idx), 2), np.nan)
+    wh[known] = persons.image_sizes[idx[known]]
+    return wh[:, 0], wh[:, 1], known
 
 
-def _check_boxes(anns: list, by_id: dict, report: Report) -> None:
+def _emitter(persons: PersonSet, report: Report, rows: np.ndarray | None = None):
+    """report.add for a finding on annotation row r (of `rows`, when given)."""
+    anns = persons.annotation_records
+
+    def emit(which: np.ndarray, code: str, message) -> None:
+        for r in np.flatnonzero(which) if which.dtype == bool else which:
+            a = anns[int(r if rows is None else rows[r])]
+            report.add(code, message(r), image_id=a["image_id"], annotation_id=a["id"])
+    return emit
+
+
+def _check_boxes(persons: PersonSet, report: Report) -> None:
+    anns = persons.annotation_records
     if not anns:
         return
-    box = np.array([a["bbox"] for a in anns], np.float64)
-    area = np.fromiter((a["area"] for a in anns), np.float64, len(anns))
-    crowd = np.fromiter((a["iscrowd"] for a in anns), np.int8, len(anns))
-    iw, ih, known = _sizes(anns, by_id)
+    box, area, crowd = persons.boxes, persons.areas, persons.iscrowd
+    iw, ih, known = _image_sizes(persons)
     x, y, w, h = box.T
-
-    def emit(mask: np.ndarray, code: str, message) -> None:
-        for i in np.flatnonzero(mask):
-            a = anns[i]
-            report.add(code, message(i), image_id=a["image_id"], annotation_id=a["id"])
-
+    emit = _emitter(persons, report)
     nonpos = (w <= 0) | (h <= 0)
     emit(nonpos, "box.nonpositive", lambda i: f"bbox {anns[i]['bbox']} has width or height <= 0")
     outside = known & ~nonpos & ((x < -BOX_TOLERANCE) | (y < -BOX_TOLERANCE)
@@ -275,12 +258,12 @@ def _check_boxes(anns: list, by_id: dict, report: Report) -> None:
     emit(mismatch, "box.area_mismatch", lambda i: f"area {anns[i]['area']:g} but w*h = {wh[i]:g}")
     tiny = ~nonpos & (crowd == 0) & ((w < TINY_SIDE) | (h < TINY_SIDE))
     emit(tiny, "box.tiny", lambda i: f"bbox {w[i]:g}x{h[i]:g} px has a side under {TINY_SIDE:g} px")
-    _check_duplicates(anns, box, report)
+    _check_duplicates(persons, report)
 
 
-def _check_duplicates(anns: list, box: np.ndarray, report: Report) -> None:
+def _check_duplicates(persons: PersonSet, report: Report) -> None:
     """IoU of every pair of boxes within an image, vectorised by group size."""
-    image = np.fromiter((a["image_id"] for a in anns), np.int64, len(anns))
+    image = persons.image_ids_of_annotations
     order = np.argsort(image, kind="stable")
     sorted_img = image[order]
     starts = np.flatnonzero(np.r_[True, sorted_img[1:] != sorted_img[:-1]])
@@ -295,69 +278,55 @@ def _check_duplicates(anns: list, box: np.ndarray, report: Report) -> None:
         return
     i = order[np.concatenate(pairs_i)]
     j = order[np.concatenate(pairs_j)]
-    b1, b2 = box[i], box[j]
-    ix = np.clip(np.minimum(b1[:, 0] + b1[:, 2], b2[:, 0] + b2[:, 2]) - np.maximum(b1[:, 0], b2[:, 0]), 0, None)
-    iy = np.clip(np.minimum(b1[:, 1] + b1[:, 3], b2[:, 1] + b2[:, 3]) - np.maximum(b1[:, 1], b2[:, 1]), 0, None)
-    inter = ix * iy
-    union = b1[:, 2] * b1[:, 3] + b2[:, 2] * b2[:, 3] - inter
-    iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    iou = iou_pairs(persons.boxes[i], persons.boxes[j])
+    anns = persons.annotation_records
     for k in np.flatnonzero(iou > DUPLICATE_IOU):
         a, b = anns[i[k]], anns[j[k]]
         report.add("box.duplicate", f"annotations {a['id']} and {b['id']} overlap with IoU {iou[k]:.3f}",
                    image_id=a["image_id"], annotation_id=b["id"])
 
 
-def _check_keypoints(anns: list, by_id: dict, report: Report, margin: float) -> None:
-    with_kp = []
+def _check_keypoints(persons: PersonSet, report: Report, margin: float) -> None:
+    anns = persons.annotation_records
     for a in anns:
         k = a.get("keypoints")
-        if k is None:
-            continue
-        if len(k) != 3 * NUM_KEYPOINTS:
+        if k is not None and len(k) != 3 * NUM_KEYPOINTS:
             report.add("kpt.length", f"keypoints has {len(k)} numbers, expected {3 * NUM_KEYPOINTS}",
                        image_id=a["image_id"], annotation_id=a["id"])
-            continue
-        with_kp.append(a)
-    if not with_kp:
+    rows = np.flatnonzero(persons.has_keypoints)
+    if not len(rows):
         return
-    n = len(with_kp)
-    kp = np.fromiter(itertools.chain.from_iterable(a["keypoints"] for a in with_kp), np.float64,
-                     n * 3 * NUM_KEYPOINTS).reshape(n, NUM_KEYPOINTS, 3)
+    kp = persons.keypoints[rows]
+    with_kp = [anns[i] for i in rows.tolist()]
     x, y, v = kp[..., 0], kp[..., 1], kp[..., 2]
-    iw, ih, known = _sizes(with_kp, by_id)
-    box = np.array([a["bbox"] for a in with_kp], np.float64)
+    iw, ih, known = _image_sizes(persons, rows)
+    box = persons.boxes[rows]
     labelled = v > 0
-
-    def emit(rows: np.ndarray, code: str, message) -> None:
-        for r in rows:
-            a = with_kp[r]
-            report.add(code, message(r), image_id=a["image_id"], annotation_id=a["id"])
+    emit = _emitter(persons, report, rows)
 
     def names(mask_row: np.ndarray) -> str:
         return ", ".join(KEYPOINT_NAMES[k] for k in np.flatnonzero(mask_row))
 
     bad_v = ~np.isin(v, (0, 1, 2))
-    emit(np.flatnonzero(bad_v.any(1)), "kpt.visibility_value",
-         lambda r: f"visibility not 0/1/2 at {names(bad_v[r])}")
+    emit(bad_v.any(1), "kpt.visibility_value", lambda r: f"visibility not 0/1/2 at {names(bad_v[r])}")
     unl = (v == 0) & ((x != 0) | (y != 0))
-    emit(np.flatnonzero(unl.any(1)), "kpt.unlabeled_nonzero", lambda r: f"v=0 with non-zero x/y at {names(unl[r])}")
+    emit(unl.any(1), "kpt.unlabeled_nonzero", lambda r: f"v=0 with non-zero x/y at {names(unl[r])}")
     origin = labelled & (x == 0) & (y == 0)
-    emit(np.flatnonzero(origin.any(1)), "kpt.labeled_at_origin", lambda r: f"labelled at (0, 0): {names(origin[r])}")
+    emit(origin.any(1), "kpt.labeled_at_origin", lambda r: f"labelled at (0, 0): {names(origin[r])}")
     outside = labelled & known[:, None] & ((x < 0) | (y < 0) | (x > iw[:, None]) | (y > ih[:, None]))
-    emit(np.flatnonzero(outside.any(1)), "kpt.outside_image",
+    emit(outside.any(1), "kpt.outside_image",
          lambda r: f"outside the {int(iw[r])}x{int(ih[r])} image: {names(outside[r])}")
-    count = labelled.sum(1)
+    count = num_keypoints(kp)
     stated = np.array([a.get("num_keypoints", -1) for a in with_kp])
     wrong = (stated != count) & (stated >= 0) | (stated < 0) & (count > 0)
-    emit(np.flatnonzero(wrong), "kpt.num_keypoints",
+    emit(wrong, "kpt.num_keypoints",
          lambda r: f"num_keypoints is {with_kp[r].get('num_keypoints')} but {count[r]} keypoints have v > 0")
     mx, my = margin * box[:, 2:3], margin * box[:, 3:4]
     off_box = labelled & ((x < box[:, 0:1] - mx) | (x > box[:, 0:1] + box[:, 2:3] + mx)
                           | (y < box[:, 1:2] - my) | (y > box[:, 1:2] + box[:, 3:4] + my)) & ~origin
-    emit(np.flatnonzero(off_box.any(1)), "kpt.outside_box",
-         lambda r: f"outside the box (margin {margin:g}): {names(off_box[r])}")
-    crowd = np.array([a["iscrowd"] for a in with_kp])
-    emit(np.flatnonzero((count == 0) & (crowd == 0)), "kpt.none_labeled", lambda r: "no keypoint has v > 0")
+    emit(off_box.any(1), "kpt.outside_box", lambda r: f"outside the box (margin {margin:g}): {names(off_box[r])}")
+    crowd = persons.iscrowd[rows]
+    emit((count == 0) & (crowd == 0), "kpt.none_labeled", lambda r: "no keypoint has v > 0")
     # Left-to-right vectors of shoulders (5 -> 6 is left -> right) and hips (11 -> 12): a person's two
     # sides point the same way, whatever the rotation seen from above.
     ls, rs, lh, rh = 5, 6, 11, 12
@@ -365,31 +334,29 @@ def _check_keypoints(anns: list, by_id: dict, report: Report, margin: float) -> 
     sv = kp[:, rs, :2] - kp[:, ls, :2]
     hv = kp[:, rh, :2] - kp[:, lh, :2]
     swap = have & ((sv * hv).sum(1) < 0)
-    emit(np.flatnonzero(swap), "kpt.lr_swap_suspect",
+    emit(swap, "kpt.lr_swap_suspect",
          lambda r: "shoulders and hips run left-to-right in opposite directions: a left/right swap?")
 
 
-def _check_images_without_annotations(images: list, anns: list, report: Report) -> None:
-    used = {a["image_id"] for a in anns}
-    for im in images:
+def _check_images_without_annotations(persons: PersonSet, report: Report) -> None:
+    used = set(persons.image_ids_of_annotations.tolist())
+    for im in persons.image_records:
         if im["id"] not in used:
             report.add("image.no_annotations", f"{im['file_name']} has no annotations", image_id=im["id"])
 
 
-def _check_image_files(images: list, root: Path, report: Report) -> None:
-    guard = RootGuard(root)
-    for im in images:
-        rel = safe_relative(im["file_name"])
-        if rel is None:
+def _check_image_files(persons: PersonSet, images: ImageLocator, report: Report) -> None:
+    for im in persons.image_records:
+        path = images.path(im["file_name"])
+        if path is None:
             report.add("image.missing", f"file_name {im['file_name']!r} is absolute or climbs out with '..'",
                        image_id=im["id"])
             continue
-        path = root / rel
         if not path.is_file():
             report.add("image.missing", f"{path} not found", image_id=im["id"])
             continue
-        if not guard.allows(path):
-            report.add("image.unreadable", f"{path} resolves outside {root}; not read", image_id=im["id"])
+        if not images.allows(path):
+            report.add("image.unreadable", f"{path} resolves outside {images.describe()}; not read", image_id=im["id"])
             continue
         size = header_size(path)
         if size is None:  # no header a reader knows: a full decode says whether it is an image at all
@@ -420,15 +387,13 @@ def fix(data: dict) -> tuple[dict, dict[str, int]]:
         a = dict(a)
         im = by_id.get(a.get("image_id"))
         box = a.get("bbox")
-        if im is not None and isinstance(box, list) and len(box) == 4 and all(_is_num(v) for v in box):
-            x0, y0 = max(0.0, box[0]), max(0.0, box[1])
-            x1, y1 = min(float(im["width"]), box[0] + box[2]), min(float(im["height"]), box[1] + box[3])
-            clipped = [x0, y0, max(0.0, x1 - x0), max(0.0, y1 - y0)]
-            if clipped != [float(v) for v in box]:
-                a["bbox"] = clipped
+        if im is not None and isinstance(box, list) and len(box) == 4 and all(is_number(v) for v in box):
+            clipped, was_clipped = clip_xywh(box, im["width"], im["height"])
+            if was_clipped[0]:
+                a["bbox"] = [*clipped[0, :2].tolist(), *np.maximum(0.0, clipped[0, 2:]).tolist()]
                 changed["boxes clipped to the image"] += 1
             box = a["bbox"]
-            if not _is_num(a.get("area")) or abs(a["area"] - box[2] * box[3]) > 1e-9:
+            if not is_number(a.get("area")) or abs(a["area"] - box[2] * box[3]) > 1e-9:
                 a["area"] = box[2] * box[3]
                 changed["area recomputed as w*h"] += 1
         k = a.get("keypoints")
@@ -439,7 +404,7 @@ def fix(data: dict) -> tuple[dict, dict[str, int]]:
                     k[3 * j] = k[3 * j + 1] = 0
                     changed["v=0 coordinates zeroed"] += 1
             a["keypoints"] = k
-            n = sum(1 for v in k[2::3] if v > 0)
+            n = num_keypoints(k)
             if a.get("num_keypoints") != n:
                 a["num_keypoints"] = n
                 changed["num_keypoints recomputed"] += 1
@@ -451,7 +416,7 @@ def write_fixed(data: dict, source: Path, out: Path) -> dict[str, int]:
     if out.resolve() == source.resolve():
         raise FlyposeError(f"--fix {out}: refusing to write over the input; name a new file")
     fixed, changed = fix(data)
-    save_coco(fixed, out)
+    write_json(out, fixed)
     return changed
 
 

@@ -69,7 +69,7 @@ class ImageFolder:
         return self.guard.allows(path)
 
     def describe(self) -> str:
-        return str(self.root)
+        return f"the images root {self.root}"
 
 
 class BuiltSet:

@@ -154,11 +154,12 @@ class PersonSet:
         except (KeyError, TypeError, ValueError, OverflowError):
             self._raise_first_bad_record()
             raise
-        self.has_keypoints = np.zeros(len(anns), bool)
-        self.has_keypoints[kp_rows] = True
-        if any(type(anns[i]["keypoints"]) is not list or len(anns[i]["keypoints"]) != 3 * NUM_KEYPOINTS
-               for i in kp_rows):
+        full = [i for i in kp_rows if type(anns[i]["keypoints"]) is list and len(anns[i]["keypoints"]) == 3 * NUM_KEYPOINTS]
+        if strict and len(full) != len(kp_rows):
             self._raise_first_bad_record()
+        # strict=False (validate): a keypoint list of another length counts as no keypoints
+        self.has_keypoints = np.zeros(len(anns), bool)
+        self.has_keypoints[full] = True
         order = np.argsort(self.image_ids, kind="stable")
         pos = np.searchsorted(self.image_ids, self.image_ids_of_annotations, sorter=order)
         pos = np.minimum(pos, max(len(order) - 1, 0))
