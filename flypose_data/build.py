@@ -249,8 +249,7 @@ def build(recipe_path: str | Path, out_dir: str | Path, *, link: bool = False, c
     """
     if link and copy:
         raise FlyposeError("choose one of --link and --copy")
-    with gc_paused():
-        return _build(Path(recipe_path), Path(out_dir), link, copy, hash_images, strict, progress)
+    return _build(Path(recipe_path), Path(out_dir), link, copy, hash_images, strict, progress)
 
 
 def _bar(items, progress: bool, desc: str):
@@ -272,15 +271,16 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     filter_counts: dict[str, dict] = {}
     reused, fresh = [], []
     bar = _bar(sorted(uses), progress, "convert")
-    for source, split in bar:
-        bar.set_postfix_str(f"{source}:{split}")
-        spec = recipe.sources[source]
-        persons, summary, was_reused, roots[(source, split)] = _converted(spec, spec.splits[split], out_dir,
-                                                                          index, strict)
-        (reused if was_reused else fresh).append(f"{source}:{split}")
-        converted[(source, split)], counts = apply_filters(persons, spec.filters)
-        summaries[f"{source}:{split}"] = summary
-        filter_counts[f"{source}:{split}"] = counts
+    with gc_paused():  # bulk load: millions of small dicts, no cycles
+        for source, split in bar:
+            bar.set_postfix_str(f"{source}:{split}")
+            spec = recipe.sources[source]
+            persons, summary, was_reused, roots[(source, split)] = _converted(spec, spec.splits[split], out_dir,
+                                                                              index, strict)
+            (reused if was_reused else fresh).append(f"{source}:{split}")
+            converted[(source, split)], counts = apply_filters(persons, spec.filters)
+            summaries[f"{source}:{split}"] = summary
+            filter_counts[f"{source}:{split}"] = counts
     write_json(index_path, index, indent=True)
 
     # Merge one set at a time, keep its bytes and images, and free what no later set needs.
@@ -288,8 +288,9 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     repeats = {n: s.repeat for n, s in recipe.sources.items()}
     for name, out in recipe.outputs.items():
         parts = [(src, split, converted[(src, split)], roots[(src, split)]) for src, split in out.include]
-        coco, id_maps[name], set_roots[name] = merge(parts, out.role, repeats, name)
-        stats[name] = compute_stats(PersonSet.from_coco(coco), by="source", include_total=True)
+        with gc_paused():  # the merge makes a new dict per image and annotation
+            coco, id_maps[name], set_roots[name] = merge(parts, out.role, repeats, name)
+            stats[name] = compute_stats(PersonSet.from_coco(coco), by="source", include_total=True)
         payloads[name] = dumps_json(coco)
         set_images[name] = coco["images"]
         counts_out[name] = {"images": len(coco["images"]), "annotations": len(coco["annotations"])}

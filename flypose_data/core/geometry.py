@@ -64,8 +64,8 @@ def clip_xywh(boxes: Sequence | np.ndarray, width, height) -> tuple[np.ndarray, 
     `width`/`height` are scalars or one value per box. Exact for boxes inside the image: a box
     that needs no clipping comes back bit-identical and is not marked (recomputing
     `min(W, x + w) - max(0, x)` for every box would turn 174.71 into 174.71000000000004).
-    Only a side that crosses an edge is recomputed. Sides can come out zero or negative for boxes
-    wholly outside; callers decide what a degenerate box means.
+    Only a side that crosses an edge is recomputed, both its ends clamped into the image: a box
+    wholly outside comes out with a zero side; callers decide what a degenerate box means.
     """
     b = as_boxes(boxes)
     x, y, w, h = b.T
@@ -74,11 +74,11 @@ def clip_xywh(boxes: Sequence | np.ndarray, width, height) -> tuple[np.ndarray, 
     x1, y1 = x + w, y + h
     cross_x = (x < 0) | (x1 > iw)
     cross_y = (y < 0) | (y1 > ih)
-    x0c, y0c = np.maximum(0.0, x), np.maximum(0.0, y)
+    x0c, y0c = np.clip(x, 0.0, iw), np.clip(y, 0.0, ih)
     nx = np.where(cross_x, x0c, x)
     ny = np.where(cross_y, y0c, y)
-    nw = np.where(cross_x, np.minimum(iw, x1) - x0c, w)
-    nh = np.where(cross_y, np.minimum(ih, y1) - y0c, h)
+    nw = np.where(cross_x, np.clip(x1, 0.0, iw) - x0c, w)
+    nh = np.where(cross_y, np.clip(y1, 0.0, ih) - y0c, h)
     out = np.stack([nx, ny, nw, nh], axis=1)
     changed = (nx != x) | (ny != y) | (nw != w) | (nh != h)
     return out, changed
