@@ -10,7 +10,9 @@ share the records.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
+from itertools import chain, repeat
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -103,18 +105,18 @@ class PersonSet:
         """From a COCO file or dict. The first bad record is an error naming its JSON path
         (`annotations[3].bbox`). With `strict`, an annotation whose image is not in the set, or an
         id used twice, is an error too; `strict=False` keeps them (validate reports them)."""
-        if isinstance(data, (str, Path)):
-            source = str(data)
-            with gc_paused():
+        with gc_paused():  # a bulk load: the parse and the columns make millions of objects
+            if isinstance(data, (str, Path)):
+                source = str(data)
                 data = read_json(data)
-        else:
-            source = "<dict>"
-        if not isinstance(data, Mapping) or not isinstance(data.get("images"), list):
-            raise FlyposeError(f"{source}: not a COCO file (expected an object with an 'images' list)")
-        anns = data.get("annotations", [])
-        if not isinstance(anns, list):
-            raise FlyposeError(f"{source}: 'annotations' must be a list")
-        return cls(data["images"], anns, data, source=source, strict=strict)
+            else:
+                source = "<dict>"
+            if not isinstance(data, Mapping) or not isinstance(data.get("images"), list):
+                raise FlyposeError(f"{source}: not a COCO file (expected an object with an 'images' list)")
+            anns = data.get("annotations", [])
+            if not isinstance(anns, list):
+                raise FlyposeError(f"{source}: 'annotations' must be a list")
+            return cls(data["images"], anns, data, source=source, strict=strict)
 
     def to_coco(self) -> dict[str, Any]:
         """The COCO dict (the records themselves, not copies)."""
@@ -138,16 +140,18 @@ class PersonSet:
             self.annotation_ids = _int_column([a["id"] for a in anns])
             self.image_ids_of_annotations = _int_column([a["image_id"] for a in anns])
             self.category_ids = _int_column([a.get("category_id", 1) for a in anns])
-            boxes = np.array([a["bbox"] for a in anns])
-            if len(anns) and (boxes.ndim != 2 or boxes.shape[1] != 4 or boxes.dtype.kind not in "iuf"):
+            bboxes = [a["bbox"] for a in anns]
+            if not (set(map(type, bboxes)) <= {list} and set(map(len, bboxes)) <= {4}
+                    and set(map(type, chain.from_iterable(bboxes))) <= {int, float}):
                 raise TypeError
-            self.boxes = boxes.astype(np.float64).reshape(-1, 4)
+            self.boxes = np.fromiter(chain.from_iterable(bboxes), np.float64, 4 * len(bboxes)).reshape(-1, 4)
             self.iscrowd = _typed_column([a.get("iscrowd", 0) for a in anns], {int}, np.int8)
             areas = [a.get("area") for a in anns]
             if None in areas:
                 areas = [w * h if v is None else v for v, (w, h) in zip(areas, self.boxes[:, 2:].tolist())]
             self.areas = _typed_column(areas, {int, float}, np.float64)
-            kp_rows = [i for i, a in enumerate(anns) if a.get("keypoints") is not None]
+            kp_rows = np.flatnonzero(np.fromiter(map(operator.is_not, map(dict.get, anns, repeat("keypoints")),
+                                                     repeat(None)), bool, len(anns))).tolist()
             if not (np.isfinite(self.boxes).all() and np.isfinite(self.areas).all()
                     and np.isin(self.iscrowd, (0, 1)).all() and not (self.image_sizes < 1).any()):
                 raise ValueError
@@ -369,28 +373,32 @@ class PersonSet:
         """
         import pandas as pd
 
-        if kind == "images":
-            return self._images_frame(pd, attributes)
-        if kind != "annotations":
+        if kind not in ("annotations", "images"):
             raise ValueError(f"to_pandas(kind={kind!r}): kind is 'annotations' or 'images'")
-        idx = self.image_index
-        known = idx >= 0
-        safe = np.maximum(idx, 0)
-        names = self.file_names
+        with gc_paused():  # a bulk build of object columns; a GC pass would rescan every record
+            return self._images_frame(pd, attributes) if kind == "images" else self._annotations_frame(pd, attributes)
+
+    def _annotations_frame(self, pd, attributes: bool):
+        known = self.image_index >= 0
+        safe = np.maximum(self.image_index, 0)
+
+        def per_annotation(values: list) -> np.ndarray:
+            col = _objects(values)[safe] if len(values) else np.full(len(safe), None, object)
+            col[~known] = None
+            return col
+
         cols: dict[str, Any] = {
             "annotation_id": self.annotation_ids, "image_id": self.image_ids_of_annotations,
-            "file_name": [names[i] if k else None for i, k in zip(safe.tolist(), known.tolist())],
+            "file_name": per_annotation(self.file_names),
         }
         for key in IMAGE_ATTRIBUTES:
-            values = self.image_attribute(key)
-            cols[key] = [values[i] if k else None for i, k in zip(safe.tolist(), known.tolist())]
+            cols[key] = per_annotation(self.image_attribute(key))
         cols.update({"x": self.boxes[:, 0], "y": self.boxes[:, 1], "w": self.boxes[:, 2], "h": self.boxes[:, 3],
                      "area": self.areas, "iscrowd": self.iscrowd})
         vis = self.visibility_counts()
         cols.update({"num_keypoints": vis[:, 1] + vis[:, 2], "v0": vis[:, 0], "v1": vis[:, 1], "v2": vis[:, 2]})
-        if attributes:
-            _add_attribute_columns(cols, self.annotation_records)
-        return pd.DataFrame(cols)
+        frame = pd.DataFrame(cols)
+        return _with_attributes(pd, frame, self.annotation_records) if attributes else frame
 
     def _images_frame(self, pd, attributes: bool):
         cols: dict[str, Any] = {"image_id": self.image_ids, "file_name": self.file_names,
@@ -398,27 +406,35 @@ class PersonSet:
                                 "height": [im.get("height") for im in self.image_records]}
         for key in IMAGE_ATTRIBUTES:
             cols[key] = self.image_attribute(key)
-        if attributes:
-            _add_attribute_columns(cols, self.image_records, skip=IMAGE_ATTRIBUTES)
         known = self.image_index >= 0
         n = len(self.image_records)
         cols["persons"] = np.bincount(self.image_index[known & self.persons], minlength=n)[:n]
         cols["dont_care"] = np.bincount(self.image_index[known & ~self.persons], minlength=n)[:n]
-        return pd.DataFrame(cols)
+        frame = pd.DataFrame(cols)
+        return _with_attributes(pd, frame, self.image_records, skip=IMAGE_ATTRIBUTES) if attributes else frame
 
 
-def _add_attribute_columns(cols: dict[str, Any], records: list[dict], skip: Sequence[str] = ()) -> None:
-    """One column per attribute key found in any record (None where a record lacks it)."""
-    keys: dict[str, None] = {}
-    for r in records:
-        keys.update(dict.fromkeys(r.get("attributes", ())))
-    for key in sorted(k for k in keys if k not in skip):
-        cols[f"attr_{key}" if key in cols else key] = [r.get("attributes", {}).get(key) for r in records]
+def _with_attributes(pd, frame, records: list[dict], skip: Sequence[str] = ()):
+    """`frame` with one column per attribute key of the records, sorted by key (NaN where a record
+    lacks the key, as pandas fills); a key that clashes with a column gets an `attr_` prefix."""
+    extra = pd.DataFrame([r.get("attributes") or {} for r in records], index=frame.index)
+    extra = extra[sorted(c for c in extra.columns if c not in skip)]
+    extra.columns = [f"attr_{c}" if c in frame.columns else c for c in extra.columns]
+    return pd.concat([frame, extra], axis=1) if len(extra.columns) else frame
+
+
+def _objects(values: list) -> np.ndarray:
+    """A 1-d object array of the values as they are (np.asarray would unpack lists into 2-d)."""
+    arr = np.empty(len(values), object)
+    arr[:] = values
+    return arr
 
 
 def _int_column(values: list) -> np.ndarray:
     """int64 column of JSON integers; anything else (bools, floats, strings) is refused."""
-    return _typed_column(values, {int}, np.int64)
+    if not set(map(type, values)) <= {int}:
+        raise TypeError
+    return np.fromiter(values, np.int64, len(values))
 
 
 def _typed_column(values: list, types: set, dtype) -> np.ndarray:
