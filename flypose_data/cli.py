@@ -258,6 +258,86 @@ def validate_cmd(file, images_root, margin, json_path, fix_path, examples):
     sys.exit(report.exit_code)
 
 
+def _data_arg(data: Path, set_name: str | None):
+    """DATA is a COCO file, or a build folder with --set NAME."""
+    if set_name is not None:
+        from .core import BuiltSet
+
+        return BuiltSet(data, set_name)
+    if data.is_dir():
+        raise click.UsageError(f"{data} is a folder: name one of its sets with --set NAME, or pass a COCO file")
+    return data
+
+
+@main.command("inspect")
+@click.argument("data", type=click.Path(path_type=Path))
+@click.option("--set", "set_name", help="With DATA a build folder: the output set to load.")
+@click.option("--images-root", type=click.Path(path_type=Path), help="Image folder (not needed for a built set).")
+@click.option("--results", type=click.Path(path_type=Path), help="COCO results to add as predictions, matched TP/FP/FN.")
+@click.option("--findings", type=click.Path(path_type=Path), help="A 'validate --json' output: findings become tags.")
+@click.option("--name", help="FiftyOne dataset name (default flypose-<file stem>); an existing one is replaced.")
+@click.option("--threshold", default=0.5, show_default=True, help="IoU (boxes) or OKS (keypoints) of a match.")
+@click.option("--launch", is_flag=True, help="Serve the FiftyOne App on 127.0.0.1 and wait (Ctrl-C stops).")
+@click.option("--port", default=5151, show_default=True)
+def inspect_cmd(data, set_name, images_root, results, findings, name, threshold, launch, port):
+    """Load a set (and predictions, and validator findings) into a persistent FiftyOne dataset."""
+    from .inspection import launch as launch_app
+    from .inspection import to_fiftyone
+
+    ds = to_fiftyone(_data_arg(data, set_name), images_root=images_root, results=results, findings=findings,
+                     name=name, threshold=threshold)
+    gt = ds.count("ground_truth.detections")
+    line = f"FiftyOne dataset {ds.name!r}: {len(ds)} samples, {gt} ground-truth objects"
+    if "ground_truth_keypoints" in ds.get_field_schema():
+        line += f", {ds.count('ground_truth_keypoints.keypoints')} with keypoints"
+    if results is not None:
+        field = "predictions_keypoints.keypoints" if "predictions_keypoints" in ds.get_field_schema() else "predictions.detections"
+        ev = ds.count_values(f"{field}.eval")
+        line += f"; {ds.count(field)} predictions (tp {ev.get('tp', 0)}, fp {ev.get('fp', 0)}, fn {int(ds.sum('eval_fn'))})"
+    click.echo(line)
+    if launch:
+        click.echo(f"App at http://127.0.0.1:{port}/ (Ctrl-C to stop)")
+        launch_app(ds, port=port)
+
+
+@main.command("render")
+@click.argument("data", type=click.Path(path_type=Path))
+@click.option("--set", "set_name", help="With DATA a build folder: the output set to draw.")
+@click.option("--images-root", type=click.Path(path_type=Path), help="Image folder (not needed for a built set).")
+@click.option("--results", type=click.Path(path_type=Path), help="COCO results to draw, coloured by their match.")
+@click.option("--where", multiple=True, help="Keep images whose attribute matches, e.g. source=visdrone, altitude_m>30.")
+@click.option("--sort", type=click.Choice(["id", "errors", "persons"]), default="id", show_default=True,
+              help="errors: most false positives + missed persons first (needs --results).")
+@click.option("-n", "n", type=int, help="At most N images (default all; 48 with --grid).")
+@click.option("--grid", "as_grid", is_flag=True, help="One contact sheet OUT/grid.png instead of one PNG per image.")
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path), help="Output folder.")
+def render_cmd(data, set_name, images_root, results, where, sort, n, as_grid, out_dir):
+    """Overlays: boxes, skeletons, don't-care regions and predictions drawn on the images, as PNG."""
+    from .overlay import render_set
+
+    target = _data_arg(data, set_name)
+    target = target.file if hasattr(target, "file") else target
+    written = render_set(target, out_dir, images_root=images_root, results=results, where=list(where), sort=sort,
+                         n=n, as_grid=as_grid, progress=sys.stderr.isatty())
+    click.echo(f"wrote {len(written)} PNG file(s) to {out_dir}")
+
+
+@main.command("report")
+@click.argument("data", type=click.Path(path_type=Path))
+@click.option("--set", "set_name", help="With DATA a build folder: the output set.")
+@click.option("--images-root", type=click.Path(path_type=Path), help="Image folder for thumbnails (not needed for a built set).")
+@click.option("--findings", type=click.Path(path_type=Path), help="A 'validate --json' output.")
+@click.option("--eval", "eval_json", type=click.Path(path_type=Path), help="An 'eval --json' output.")
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path), help="The HTML file to write.")
+def report_cmd(data, set_name, images_root, findings, eval_json, output):
+    """One self-contained HTML page: counts, per-source table, plots, visibility, findings, scores."""
+    from .report import write_report
+
+    target = _data_arg(data, set_name)
+    target = target.file if hasattr(target, "file") else target
+    click.echo(f"wrote {write_report(target, output, images_root=images_root, findings=findings, eval_json=eval_json)}")
+
+
 @main.group("release")
 def release_group() -> None:
     """Build, verify and diff FlyPose-104 releases."""

@@ -525,6 +525,85 @@ def _empty_result(loaded: _Loaded, iou_type: str, caps: list[int], ranges: dict[
 # ---------------------------------------------------------------- presentation
 
 
+@dataclass
+class Matching:
+    """Which result matched which ground truth at one IoU/OKS threshold, as pycocotools matches
+    (area 'all', the last cap): hotcoco's image diagnostics over its pycocotools-exact evaluate().
+
+    `result_status[i]` is 'tp', 'fp' or 'ignored' (matched a don't-care region, or past the cap of
+    its image: pycocotools counts it neither way); `result_match[i]` the matched GT annotation id.
+    `gt_status[ann_id]` is 'tp', 'fn' or 'ignored' (don't-care, or a pose GT without a labelled
+    keypoint); `gt_match[ann_id]` the matched result's index. Indices follow the results' order.
+    """
+
+    iou_type: str
+    threshold: float
+    max_dets: list[int]
+    result_status: list[str]
+    result_match: list[int | None]
+    gt_status: dict[int, str]
+    gt_match: dict[int, int | None]
+
+    def counts(self) -> dict[str, int]:
+        tp = sum(1 for s in self.result_status if s == "tp")
+        return {"tp": tp, "fp": sum(1 for s in self.result_status if s == "fp"),
+                "fn": sum(1 for s in self.gt_status.values() if s == "fn")}
+
+
+@gc_paused()
+def match(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bbox", *,
+          threshold: float = 0.5, max_dets: str | Sequence[int] | None = "auto",
+          sigmas: str | Sequence[float] | None = None) -> Matching:
+    """Match `results` to `gt` at `threshold` (IoU for boxes, OKS for keypoints)."""
+    from hotcoco import COCOeval
+
+    if iou_type not in ("bbox", "keypoints"):
+        raise FlyposeError(f"iou_type {iou_type!r}: choose bbox or keypoints")
+    gt_src = str(gt) if isinstance(gt, (str, Path)) else "ground truth"
+    res_src = str(results) if isinstance(results, (str, Path)) else "results"
+    gt_data, _ = prepare_gt(_load(gt, "gt"), gt_src, owned=isinstance(gt, (str, Path)))
+    n_kpts = len(gt_data["categories"][0].get("keypoints") or KEYPOINT_NAMES)
+    caps = parse_max_dets(max_dets, gt_data, iou_type)
+    kpt_sigmas = parse_sigmas(sigmas, n_kpts) if iou_type == "keypoints" else None
+    dets = check_results(_load(results, "results"), {im["id"] for im in gt_data["images"]},
+                         {c["id"] for c in gt_data["categories"]}, iou_type, n_kpts, res_src)
+    gt_ids = [a["id"] for a in gt_data["annotations"]]
+    loaded = _load_gt(gt_data, iou_type, n_kpts)
+    del gt_data
+    status, matched = ["ignored"] * len(dets), [None] * len(dets)
+    gt_status: dict[int, str] = {i: "ignored" for i in gt_ids}
+    gt_match: dict[int, int | None] = {i: None for i in gt_ids}
+    if dets:
+        _add_results(loaded, dets, iou_type, n_kpts)
+        with contextlib.redirect_stdout(io.StringIO()):
+            ev = COCOeval(loaded.coco_gt, loaded.coco_dt, iou_type)
+            params = ev.params
+            params.maxDets = list(caps)
+            params.areaRng = [[0.0, 1e10]]
+            params.areaRngLbl = ["all"]
+            if kpt_sigmas is not None:
+                params.kpt_oks_sigmas = list(kpt_sigmas)
+            ev.params = params
+            ev.evaluate()
+        diag = ev.image_diagnostics(iou_thr=threshold)
+        # loadRes numbers results 1..N in input order
+        for dt_id, st in diag["dt_status"].items():
+            status[int(dt_id) - 1] = st
+        for dt_id, gt_id in diag["dt_match"].items():
+            matched[int(dt_id) - 1] = int(gt_id)
+        for gt_id, st in diag["gt_status"].items():
+            gt_status[int(gt_id)] = "tp" if st == "matched" else st
+        for gt_id, dt_id in diag["gt_match"].items():
+            gt_match[int(gt_id)] = int(dt_id) - 1
+    else:  # nothing to match: every GT the engine would count is missed
+        real = (loaded.gt_crowd == 0) & ((loaded.gt_nkpt > 0) if iou_type == "keypoints" else True)
+        for gt_id, r in zip(gt_ids, real.tolist()):
+            if r:
+                gt_status[gt_id] = "fn"
+    return Matching(iou_type=iou_type, threshold=float(diag["iou_thr"]) if dets else threshold, max_dets=caps,
+                    result_status=status, result_match=matched, gt_status=gt_status, gt_match=gt_match)
+
+
 def format_summary(result: EvalResult) -> str:
     lines = [f"{result.iou_type} evaluation on {result.images} images, maxDets {result.max_dets}"]
     for name, value in result.named.items():

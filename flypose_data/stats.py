@@ -123,7 +123,14 @@ def to_csv(rows: list[dict[str, Any]]) -> str:
 
 def plot_box_sizes(data: PersonSet | dict | str | Path, path: str | Path, by: str = "source") -> Path:
     """Histogram of person box side sqrt(w*h) per value of image attribute `by`, log-x, as PNG."""
-    from .render import new_figure, write_figure
+    from .render import write_figure
+
+    return write_figure(box_size_figure(data, by), path)
+
+
+def box_size_figure(data: PersonSet | dict | str | Path, by: str = "source"):
+    """The matplotlib figure of plot_box_sizes."""
+    from .render import new_figure
 
     sides = {key: side_length(group.boxes[group.persons])
              for key, group in as_person_set(data).group_by(by).items()}
@@ -141,4 +148,4 @@ def plot_box_sizes(data: PersonSet | dict | str | Path, path: str | Path, by: st
     if sides:
         ax.legend(fontsize=8)
     fig.tight_layout()
-    return write_figure(fig, path)
+    return fig

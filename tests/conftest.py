@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import shutil
+import tempfile
 from pathlib import Path
 
 import cv2
@@ -12,6 +14,13 @@ import pytest
 
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# FiftyOne reads these at import: a database of the test run's own (each new one takes ~300 MB),
+# removed at exit: registered before fiftyone starts its database, so it runs after the database
+# has been stopped (atexit runs last-registered first).
+_FO_DB = tempfile.mkdtemp(prefix="flypose-test-fiftyone-")
+atexit.register(shutil.rmtree, _FO_DB, True)
+os.environ["FIFTYONE_DATABASE_DIR"] = _FO_DB
+os.environ.setdefault("FIFTYONE_DO_NOT_TRACK", "true")
 
 DATA = Path(__file__).parent / "data"
 

@@ -280,3 +280,23 @@ def test_per_keypoint_pairs_are_pycocotools_matches(caps):
     for i, name in enumerate(ours["keypoints"]):
         assert ours["keypoints"][name]["count"] == counts[i]
         assert ours["keypoints"][name]["mean_oks"] == pytest.approx(sums[i] / counts[i], abs=1e-12)
+
+
+@pytest.mark.parametrize("iou_type", ["bbox", "keypoints"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_match_counts_equal_pycocotools(iou_type, seed):
+    from flypose_data.evaluate import match
+
+    from .reference_matching import pycocotools_matching
+
+    gt = person_set(25, (1, 30), seed=seed, crowd_fraction=0.1, keypoints=True, empty_fraction=0.1)
+    dets = detections(gt, seed=seed + 10, keypoints=iou_type == "keypoints")
+    m = match(gt, dets, iou_type)
+    assert m.counts() == pycocotools_matching(gt, dets, iou_type, m.max_dets)
+    assert len(m.result_status) == len(dets)
+    # every TP names a GT that names it back
+    for i, (st, g) in enumerate(zip(m.result_status, m.result_match)):
+        if st == "tp":
+            assert m.gt_status[g] == "tp" and m.gt_match[g] == i
+    crowd = {a["id"] for a in gt["annotations"] if a["iscrowd"]}
+    assert all(m.gt_status[a] == "ignored" for a in crowd)

@@ -1,0 +1,302 @@
+"""FiftyOne datasets built from the core model, for looking at sets and predictions in the App.
+
+FiftyOne's own COCO importer does not fit this format (v=0 points and the flag lost, image
+attributes ignored, repeated training images duplicated, a dummy class "0"), so samples are made
+here from a `PersonSet`:
+
+- `ground_truth`: Detections with relative boxes; don't-care regions kept, with `iscrowd`,
+  `ignore_reason` and the tag `dont_care`. `ground_truth_keypoints`: one Keypoint per person with
+  keypoints, v=0 points as NaN and every point's flag in the `visible` list (the attribute
+  FiftyOne's COCO exporter writes back as v).
+- sample fields from the image attributes (source, split, modality, altitude_m, gimbal_pitch_deg,
+  time_of_day), `repeat` (copies of the image in a training set), `image_id`, `file_name`.
+- `dataset.skeletons` from core.keypoints: the App draws the COCO-17 skeleton.
+- findings of `validate --json` as tags on their sample and label; results as `predictions`
+  (`predictions_keypoints`), each prediction and ground-truth object with `eval` = tp/fp/fn (or
+  `ignored`) and `eval_id`, from `evaluate.match` (pycocotools' matching), and per-sample counts
+  `eval_tp`, `eval_fp`, `eval_fn`.
+
+FiftyOne needs its database: run `bash scripts/fiftyone-db.sh` once. The environment this module
+sets before importing fiftyone (FIFTYONE_DO_NOT_TRACK, FIFTYONE_DATABASE_VALIDATION and the folder
+holding the OpenSSL 1.1 that mongod needs on LD_LIBRARY_PATH) is why nothing has to be exported.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import Counter
+from pathlib import Path
+from typing import Any, Iterable
+
+from .core.built_set import BuiltSet, ImageLocator, locate_images
+from .core.keypoints import KEYPOINT_NAMES, SKELETON
+from .core.person_set import IMAGE_ATTRIBUTES, PersonSet
+from .errors import FlyposeError
+from .io import read_json
+
+GT_FIELD, GT_KP_FIELD = "ground_truth", "ground_truth_keypoints"
+PRED_FIELD, PRED_KP_FIELD = "predictions", "predictions_keypoints"
+_FLOAT_FIELDS = ("altitude_m", "gimbal_pitch_deg")
+# Names a label attribute may not take: the Label classes' own fields.
+_RESERVED = {"id", "_id", "label", "tags", "index", "confidence", "attributes", "bounding_box", "mask",
+             "mask_path", "points", "visible", "eval", "eval_id", "filepath", "metadata"}
+
+
+def data_home() -> Path:
+    """Where scripts/fiftyone-db.sh puts what the database needs (FLYPOSE_DATA_HOME overrides)."""
+    env = os.environ.get("FLYPOSE_DATA_HOME")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local", "share")
+    return Path(base) / "flypose-data"
+
+
+def prepare_environment() -> None:
+    """Settings fiftyone reads at import and mongod at start; values the user set are kept."""
+    os.environ.setdefault("FIFTYONE_DO_NOT_TRACK", "true")
+    os.environ.setdefault("FIFTYONE_DATABASE_VALIDATION", "false")
+    libs = data_home() / "mongodb-libs"
+    paths = [p for p in os.environ.get("LD_LIBRARY_PATH", "").split(os.pathsep) if p]
+    if libs.is_dir() and str(libs) not in paths:
+        # read by the dynamic loader of the mongod that fiftyone starts as a child process
+        os.environ["LD_LIBRARY_PATH"] = os.pathsep.join([str(libs), *paths])
+
+
+def import_fiftyone():
+    prepare_environment()
+    try:
+        import fiftyone as fo
+    except ImportError:
+        raise FlyposeError("FiftyOne is not installed: run 'bash scripts/fiftyone-db.sh' "
+                           "(it installs the [inspect] extra and the database's library)") from None
+    return fo
+
+
+def check_database() -> None:
+    """Start the database, write and delete a dataset; a clear error if mongod cannot start."""
+    fo = import_fiftyone()
+    try:
+        ds = fo.Dataset()
+        ds.add_sample(fo.Sample(filepath="/check.jpg"))
+        n = len(ds)
+        ds.delete()
+    except Exception as exc:  # fiftyone raises its own ServiceExecutableNotFound, ConnectionFailure, ...
+        raise FlyposeError(f"FiftyOne's database did not start ({type(exc).__name__}: {str(exc).splitlines()[0]}); "
+                           "run 'bash scripts/fiftyone-db.sh'") from None
+    print(f"fiftyone-db: the database starts and takes writes ({n} sample written and deleted)")
+
+
+def skeleton():
+    """The COCO-17 skeleton as FiftyOne's KeypointSkeleton (0-based edges)."""
+    fo = import_fiftyone()
+    return fo.KeypointSkeleton(labels=list(KEYPOINT_NAMES), edges=[[i - 1, j - 1] for i, j in SKELETON])
+
+
+def _load(data: PersonSet | BuiltSet | str | Path, images_root: str | Path | None) -> tuple[PersonSet, ImageLocator]:
+    if isinstance(data, BuiltSet):
+        return data.load(), data
+    if isinstance(data, PersonSet):
+        persons, path = data, None
+    else:
+        persons, path = PersonSet.from_coco(data), data
+    images = locate_images(path, images_root)
+    if images is None:
+        raise FlyposeError(f"{path or 'the set'}: where are its images? pass --images-root DIR "
+                           "(a built set's file finds them through its manifest)")
+    return persons, images
+
+
+def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | Path | None = None,
+                name: str | None = None, results: str | Path | list | None = None,
+                findings: str | Path | dict | None = None, threshold: float = 0.5,
+                persistent: bool = True, overwrite: bool = True):
+    """A FiftyOne dataset of `data` (a COCO person file, a PersonSet or a BuiltSet), optionally with
+    `results` (a COCO results list) matched to the ground truth and `findings` (validate --json)
+    as tags. An existing dataset of the same `name` is replaced unless `overwrite=False`."""
+    fo = import_fiftyone()
+    persons, images = _load(data, images_root)
+    name = name or _default_name(data)
+    if fo.dataset_exists(name):
+        if not overwrite:
+            raise FlyposeError(f"FiftyOne dataset {name!r} exists; pass another --name, or overwrite it")
+        fo.delete_dataset(name)
+
+    unique = persons.unique_images()
+    copies = Counter(persons.file_names)
+    sample_of_image: dict[int, int] = {}          # any image id (repeat copies too) -> sample row
+    row_of_name = {fn: k for k, fn in enumerate(unique.file_names)}
+    for im in persons.image_records:
+        sample_of_image[im["id"]] = row_of_name[im["file_name"]]
+    tags = _finding_tags(findings, sample_of_image)
+    matching, result_list = _matching(persons, results, threshold)
+
+    rows = unique.by_image()
+    kp_all = unique.keypoints if unique.has_keypoints.any() else None
+    samples = []
+    for k, im in enumerate(unique.images):
+        w, h = float(im.width), float(im.height)
+        ann_rows = rows[im.id].tolist()
+        path = images.path(im.file_name)
+        sample = fo.Sample(filepath=str(path) if path is not None else im.file_name,
+                           metadata=fo.ImageMetadata(width=im.width, height=im.height),
+                           tags=sorted(tags["samples"].get(k, ())))
+        sample["image_id"] = im.id
+        sample["file_name"] = im.file_name
+        for key in IMAGE_ATTRIBUTES:
+            value = im.attributes.get(key)
+            sample[key] = float(value) if key in _FLOAT_FIELDS and isinstance(value, (int, float)) else value
+        sample["repeat"] = copies[im.file_name]
+        dets, kps = [], []
+        for r in ann_rows:
+            a = unique.annotation_records[r]
+            label_tags = sorted(tags["labels"].get(a["id"], ()))
+            attrs = _label_attributes(a)
+            if a.get("iscrowd"):
+                label_tags = ["dont_care", *label_tags]
+            evaluation = _gt_eval(matching, a["id"])
+            x, y, bw, bh = unique.boxes[r].tolist()
+            dets.append(fo.Detection(label="person", bounding_box=[x / w, y / h, bw / w, bh / h],
+                                     tags=label_tags, annotation_id=a["id"], iscrowd=int(a.get("iscrowd", 0)),
+                                     **evaluation, **attrs))
+            if kp_all is not None and unique.has_keypoints[r]:
+                pts, vis = _points(kp_all[r], w, h)
+                kps.append(fo.Keypoint(label="person", points=pts, visible=vis, tags=label_tags,
+                                       annotation_id=a["id"], num_keypoints=sum(1 for v in vis if v > 0),
+                                       **evaluation))
+        sample[GT_FIELD] = fo.Detections(detections=dets)
+        if kp_all is not None:
+            sample[GT_KP_FIELD] = fo.Keypoints(keypoints=kps)
+        samples.append(sample)
+    if result_list is not None:
+        _add_predictions(fo, samples, result_list, matching, sample_of_image, unique)
+
+    dataset = fo.Dataset(name)
+    dataset.persistent = persistent
+    dataset.info = {"flypose_data": {"source": str(getattr(data, "file", data)) if not isinstance(data, PersonSet)
+                                     else persons.source, "images": len(persons), "samples": len(unique),
+                                     "findings_without_image": tags["unplaced"]}}
+    dataset.skeletons = {GT_KP_FIELD: skeleton(), PRED_KP_FIELD: skeleton()}
+    # declared up front, so every attribute is a filter in the App even where no image has a value
+    for key in IMAGE_ATTRIBUTES:
+        dataset.add_sample_field(key, fo.FloatField if key in _FLOAT_FIELDS else fo.StringField)
+    dataset.add_samples(samples, progress=False)
+    return dataset
+
+
+def _default_name(data: Any) -> str:
+    if isinstance(data, BuiltSet):
+        return f"flypose-{data.out_dir.name}-{data.name}"
+    if isinstance(data, (str, Path)):
+        return f"flypose-{Path(data).stem}"
+    return "flypose-set"
+
+
+def _label_attributes(record: dict) -> dict[str, Any]:
+    """The annotation's attributes that FiftyOne can store as scalar label attributes."""
+    out = {}
+    for key, value in (record.get("attributes") or {}).items():
+        if key in _RESERVED or not isinstance(value, (str, int, float, bool)):
+            continue
+        out[key] = value
+    return out
+
+
+def _points(kp, w: float, h: float) -> tuple[list[tuple[float, float]], list[int]]:
+    """Relative points (NaN for v=0, as FiftyOne expects) and the per-point visibility flags."""
+    pts, vis = [], []
+    for x, y, v in kp.tolist():
+        v = int(v)
+        vis.append(v)
+        pts.append((x / w, y / h) if v > 0 else (math.nan, math.nan))
+    return pts, vis
+
+
+def _finding_tags(findings: str | Path | dict | None, sample_of_image: dict[int, int]) -> dict[str, Any]:
+    out: dict[str, Any] = {"samples": {}, "labels": {}, "unplaced": 0}
+    if findings is None:
+        return out
+    data = findings if isinstance(findings, dict) else read_json(findings)
+    if not isinstance(data, dict) or not isinstance(data.get("findings"), list):
+        raise FlyposeError(f"{findings}: not a 'flypose-data validate --json' output (no 'findings' list)")
+    for f in data["findings"]:
+        code = f.get("code") if isinstance(f, dict) else None
+        if not isinstance(code, str):
+            continue
+        k = sample_of_image.get(f.get("image_id"))
+        if k is None:
+            out["unplaced"] += 1  # file-level findings (schema, ...) have no sample
+            continue
+        out["samples"].setdefault(k, set()).add(code)
+        if f.get("annotation_id") is not None:
+            out["labels"].setdefault(f["annotation_id"], set()).add(code)
+    return out
+
+
+def _matching(persons: PersonSet, results: str | Path | list | None, threshold: float):
+    if results is None:
+        return None, None
+    from .evaluate import match
+
+    result_list = read_json(results) if isinstance(results, (str, Path)) else results
+    if not isinstance(result_list, list):
+        raise FlyposeError(f"{results}: expected a COCO results list")
+    iou_type = "keypoints" if any(isinstance(r, dict) and "keypoints" in r for r in result_list[:1]) else "bbox"
+    return match(persons.to_coco(), result_list, iou_type, threshold=threshold), result_list
+
+
+def _gt_eval(matching, ann_id: int) -> dict[str, Any]:
+    if matching is None:
+        return {}
+    m = matching.gt_match.get(ann_id)
+    return {"eval": matching.gt_status.get(ann_id, "ignored"), "eval_id": m}
+
+
+def _add_predictions(fo, samples: list, results: list[dict], matching, sample_of_image: dict[int, int],
+                     unique: PersonSet) -> None:
+    per_sample: dict[int, list[int]] = {}
+    for i, r in enumerate(results):
+        per_sample.setdefault(sample_of_image[r["image_id"]], []).append(i)
+    keypoints = matching.iou_type == "keypoints"
+    for k, sample in enumerate(samples):
+        w, h = float(unique.image_sizes[k, 0]), float(unique.image_sizes[k, 1])
+        dets, kps = [], []
+        counts = Counter()
+        for i in per_sample.get(k, ()):
+            r = results[i]
+            status = matching.result_status[i]
+            counts[status] += 1
+            ev = {"eval": status, "eval_id": matching.result_match[i], "result_index": i}
+            if "bbox" in r:
+                x, y, bw, bh = (float(v) for v in r["bbox"])
+                dets.append(fo.Detection(label="person", bounding_box=[x / w, y / h, bw / w, bh / h],
+                                         confidence=float(r["score"]), **ev))
+            if keypoints:
+                flat = [float(v) for v in r["keypoints"]]
+                kps.append(fo.Keypoint(label="person", points=[(flat[j] / w, flat[j + 1] / h) for j in range(0, len(flat), 3)],
+                                       confidence=flat[2::3], score=float(r["score"]), **ev))
+        sample[PRED_FIELD] = fo.Detections(detections=dets)
+        if keypoints:
+            sample[PRED_KP_FIELD] = fo.Keypoints(keypoints=kps)
+        gt = sample[GT_KP_FIELD if keypoints else GT_FIELD]
+        sample["eval_tp"] = counts["tp"]
+        sample["eval_fp"] = counts["fp"]
+        sample["eval_fn"] = sum(1 for label in _labels(gt) if label["eval"] == "fn")
+
+
+def _labels(labels) -> Iterable:
+    if labels is None:
+        return ()
+    return labels.detections if hasattr(labels, "detections") else labels.keypoints
+
+
+def launch(dataset, port: int = 5151, wait: bool = True):
+    """Serve the App for `dataset` on 127.0.0.1 only; returns the session."""
+    fo = import_fiftyone()
+    session = fo.launch_app(dataset, address="127.0.0.1", port=port, remote=True, auto=False)
+    if wait:
+        try:
+            session.wait()
+        except KeyboardInterrupt:  # Ctrl-C is how a user stops the App: not an error
+            session.close()
+    return session

@@ -1,0 +1,171 @@
+"""FiftyOne datasets from built sets, on the real database (scripts/fiftyone-db.sh sets it up)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections import Counter
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from flypose_data.build import build
+from flypose_data.cli import main
+from flypose_data.core import BuiltSet, PersonSet
+from flypose_data.core.keypoints import KEYPOINT_NAMES, SKELETON
+from flypose_data.evaluate import match
+from flypose_data.inspection import import_fiftyone, to_fiftyone
+from flypose_data.synthetic import detections
+from flypose_data.validate import validate_file
+
+from .reference_matching import pycocotools_matching
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def fo():
+    return import_fiftyone()
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory):
+    out = tmp_path_factory.mktemp("inspect") / "sample"
+    build(REPO / "recipes/sample.yaml", out)
+    return out
+
+
+@pytest.fixture
+def dataset_name(fo, request):
+    name = f"test-{request.node.name}"
+    yield name
+    if fo.dataset_exists(name):
+        fo.delete_dataset(name)
+
+
+def test_pose_set_keeps_visibility_skeleton_and_fields(fo, sample, dataset_name, tmp_path):
+    coco = json.loads((sample / "test-pose.json").read_text())
+    ds = to_fiftyone(sample / "test-pose.json", name=dataset_name)
+    assert ds.persistent and ds.name in fo.list_datasets()
+    assert len(ds) == len(coco["images"])
+    assert ds.count("ground_truth.detections") == len(coco["annotations"])
+    assert ds.count("ground_truth_keypoints.keypoints") == len(coco["annotations"])
+    assert ds.distinct("ground_truth.detections.label") == ["person"]  # no dummy class "0"
+    by_id = {a["id"]: a for a in coco["annotations"]}
+    for sample_ in ds:
+        assert sample_["source"] == "coco_keypoints" and sample_["split"] == "val2017" and sample_["repeat"] == 1
+        assert Path(sample_.filepath).is_file()
+        for kp in sample_["ground_truth_keypoints"].keypoints:
+            flags = by_id[kp["annotation_id"]]["keypoints"][2::3]
+            assert kp["visible"] == flags and len(kp.points) == 17  # one flag per point
+            for (x, y), v in zip(kp.points, flags):
+                assert math.isnan(x) == (v == 0) and math.isnan(y) == (v == 0)
+    skel = ds.skeletons["ground_truth_keypoints"]
+    assert skel.labels == list(KEYPOINT_NAMES)
+    assert sorted(map(tuple, skel.edges)) == sorted((i - 1, j - 1) for i, j in SKELETON)
+    schema = ds.get_field_schema()
+    for key in ("source", "split", "modality", "altitude_m", "gimbal_pitch_deg", "time_of_day", "repeat"):
+        assert key in schema
+    # FiftyOne's own COCO exporter writes the flags back: v=1 and v=2 survive a round trip
+    export = tmp_path / "export"
+    ds.export(export_dir=str(export), dataset_type=fo.types.COCODetectionDataset,
+              label_field="ground_truth_keypoints", export_media=False)
+    exported = json.loads((export / "labels.json").read_text())
+    flags_back = sorted(a["keypoints"][2::3] for a in exported["annotations"])
+    assert flags_back == sorted(a["keypoints"][2::3] for a in coco["annotations"])
+    assert any(1 in f for f in flags_back) and any(2 in f for f in flags_back)
+
+
+def test_repeated_images_are_one_sample_and_dont_care_is_tagged(fo, sample, dataset_name):
+    train = PersonSet.from_coco(sample / "train.json")
+    unique = train.unique_images()
+    ds = to_fiftyone(BuiltSet(sample, "train"), name=dataset_name)
+    assert len(ds) == len(unique) < len(train)
+    assert len(set(ds.values("filepath"))) == len(ds)
+    repeats = Counter(train.file_names)
+    for fn, rep in zip(ds.values("file_name"), ds.values("repeat")):
+        assert rep == repeats[fn]
+    assert set(ds.values("repeat")) == {1, 2}  # visdrone is repeated twice in the sample recipe
+    assert ds.count("ground_truth.detections") == len(unique.annotation_records)
+    crowd = int((unique.iscrowd == 1).sum())
+    assert crowd > 0 and ds.count_label_tags("ground_truth").get("dont_care") == crowd
+    thermal = ds.match({"modality": "thermal", "altitude_m": {"$gt": 30}})
+    assert len(thermal) == sum(1 for im in unique.images if im.modality == "thermal" and (im.altitude_m or 0) > 30) > 0
+
+
+def test_findings_become_sample_and_label_tags(fo, sample, dataset_name):
+    report, _ = validate_file(sample / "test-pose.json")
+    findings = report.to_dict()
+    ds = to_fiftyone(sample / "test-pose.json", name=dataset_name, findings=findings)
+    codes = Counter(f["code"] for f in findings["findings"])
+    assert codes
+    for code in codes:
+        images = {f["image_id"] for f in findings["findings"] if f["code"] == code}
+        assert len(ds.match_tags(code)) == len(images)
+        anns = {f["annotation_id"] for f in findings["findings"] if f["code"] == code and f["annotation_id"]}
+        assert ds.count_label_tags("ground_truth").get(code, 0) == len(anns)
+
+
+@pytest.mark.parametrize("iou_type", ["bbox", "keypoints"])
+def test_predictions_are_matched_as_the_evaluator_matches(fo, sample, dataset_name, iou_type):
+    set_name = "test-aerial" if iou_type == "bbox" else "test-pose"
+    gt = json.loads((sample / f"{set_name}.json").read_text())
+    results = detections(gt, seed=3, keypoints=iou_type == "keypoints")
+    ds = to_fiftyone(sample / f"{set_name}.json", name=dataset_name, results=results)
+    field = "predictions.detections" if iou_type == "bbox" else "predictions_keypoints.keypoints"
+    gt_field = "ground_truth.detections" if iou_type == "bbox" else "ground_truth_keypoints.keypoints"
+    assert ds.count(field) == len(results)
+    m = match(gt, results, iou_type)
+    ref = pycocotools_matching(gt, results, iou_type, m.max_dets)
+    pred = Counter(ds.values(f"{field}.eval", unwind=True))
+    truth = Counter(ds.values(f"{gt_field}.eval", unwind=True))
+    assert (pred["tp"], pred["fp"], truth["fn"]) == (ref["tp"], ref["fp"], ref["fn"])
+    assert truth["tp"] == pred["tp"] and sum(ds.values("eval_fn")) == ref["fn"]
+    # the matched ids point at each other
+    for s in ds:
+        gts = {lab["annotation_id"]: lab for lab in s[gt_field.split(".")[0]][gt_field.split(".")[1]]}
+        for p in s[field.split(".")[0]][field.split(".")[1]]:
+            if p["eval"] == "tp":
+                assert gts[p["eval_id"]]["eval_id"] == p["result_index"]
+
+
+def test_inspect_cli_and_app_on_loopback(fo, sample, tmp_path):
+    name = "test-inspect-cli"
+    try:
+        res = CliRunner().invoke(main, ["inspect", str(sample), "--set", "test-aerial", "--name", name])
+        assert res.exit_code == 0, res.output
+        assert f"FiftyOne dataset '{name}': 12 samples" in res.output
+        assert fo.load_dataset(name).count("ground_truth.detections") == len(
+            json.loads((sample / "test-aerial.json").read_text())["annotations"])
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        proc = subprocess.Popen([sys.executable, "-m", "flypose_data.cli", "inspect", str(sample / "test-pose.json"),
+                                 "--name", name, "--launch", "--port", str(port)], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        try:
+            page, deadline = None, time.time() + 120
+            while time.time() < deadline and proc.poll() is None:
+                try:
+                    page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).read()
+                    break
+                except OSError:
+                    time.sleep(1)
+            assert page is not None and b"<html" in page.lower(), proc.stdout.read() if proc.poll() is not None else ""
+        finally:
+            proc.send_signal(signal.SIGINT)
+            out, _ = proc.communicate(timeout=60)
+        assert f"App at http://127.0.0.1:{port}/" in out
+        assert proc.returncode == 0, out
+    finally:
+        if fo.dataset_exists(name):
+            fo.delete_dataset(name)
