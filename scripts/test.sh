@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
 # Install everything the tests need into .venv (created if missing) and run the test suite.
 # This is the README's test command and what .ci/run calls. Extra args go to pytest.
+#
+# Besides the Python packages: FiftyOne's database (scripts/fiftyone-db.sh: fiftyone-db 0.4.5 and
+# the OpenSSL 1.1 its mongod needs) and Debian's chromium and chromium-driver (the report page is
+# tested in a real headless browser). Both steps do nothing when already done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -12,6 +16,16 @@ export PIP_DISABLE_PIP_VERSION_CHECK=1
 # No test needs torch yet. When one does: 'pip install torch==2.13.0' (the CPU wheel on local
 # disk) must come first, before anything that depends on torch pulls a CUDA build.
 python -m pip install -q -e ".[test]"
+bash scripts/fiftyone-db.sh .venv/bin/python
+if ! [ -x /usr/bin/chromium ] || ! [ -x /usr/bin/chromedriver ]; then
+  if [ "$(id -u)" -ne 0 ]; then
+    echo "scripts/test.sh: the report test needs Debian's chromium and chromium-driver; run as root, or" \
+         "'sudo apt-get install chromium chromium-driver' first" >&2
+    exit 1
+  fi
+  apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver > /dev/null
+fi
 export NO_ALBUMENTATIONS_UPDATE=1 MPLBACKEND=Agg HF_HUB_OFFLINE=1 FIFTYONE_DO_NOT_TRACK=true
 set +e
 python -m pytest "$@"
