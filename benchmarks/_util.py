@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import resource
 import struct
 import sys
@@ -18,3 +19,15 @@ def jpeg_header(width: int, height: int) -> bytes:
     app0 = b"\xff\xe0" + struct.pack(">H", 16) + b"JFIF\x00\x01\x01\x00\x00\x01\x00\x01\x00\x00"
     sof0 = b"\xff\xc0" + struct.pack(">HBHHB", 17, 8, height, width, 3) + b"\x01\x11\x00\x02\x11\x01\x03\x11\x01"
     return b"\xff\xd8" + app0 + sof0 + b"\xff\xd9"
+
+
+def size_arguments(images: int, **counts: int) -> argparse.Namespace:
+    """--images N, one --NAME N per count (e.g. annotations=1_500_000), and --workdir DIR."""
+    from pathlib import Path
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--images", type=int, default=images)
+    for name, default in counts.items():
+        ap.add_argument(f"--{name}", type=int, default=default)
+    ap.add_argument("--workdir", type=Path, help="where the generated data goes (default: the temp folder)")
+    return ap.parse_args()

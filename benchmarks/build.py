@@ -9,7 +9,6 @@ filter, merge, check, write). Targets on the 2-core CI machine: under 15 s and u
 
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 import time
@@ -20,7 +19,7 @@ import orjson
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import peak_rss_mb  # noqa: E402
+from _util import peak_rss_mb, size_arguments  # noqa: E402
 
 N_SOURCES = 10
 
@@ -66,11 +65,7 @@ def generate(root: Path, n_images: int, n_anns: int, seed: int = 0) -> Path:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--images", type=int, default=100_000)
-    ap.add_argument("--annotations", type=int, default=1_500_000)
-    ap.add_argument("--workdir", type=Path)
-    args = ap.parse_args()
+    args = size_arguments(100_000, annotations=1_500_000)
     from flypose_data.build import build
 
     with tempfile.TemporaryDirectory(dir=args.workdir) as tmp:

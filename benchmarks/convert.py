@@ -8,7 +8,6 @@ Targets on the 2-core CI machine: under 10 s, under 1 GB, within 3x of the raw r
 
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 import time
@@ -17,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import jpeg_header, peak_rss_mb  # noqa: E402
+from _util import jpeg_header, peak_rss_mb, size_arguments  # noqa: E402
 
 # Rough VisDrone-train class mix (pedestrian, people, bicycle, car, ..., others, ignored).
 CLASS_P = np.array([0.03, 0.23, 0.08, 0.03, 0.42, 0.07, 0.04, 0.015, 0.01, 0.02, 0.015, 0.04])
@@ -59,11 +58,7 @@ def raw_read(root: Path) -> int:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--images", type=int, default=6471)
-    ap.add_argument("--objects", type=int, default=340_000)
-    ap.add_argument("--workdir", type=Path)
-    args = ap.parse_args()
+    args = size_arguments(6471, objects=340_000)
 
     from flypose_data.cards import load_card
     from flypose_data.convert import convert, write_result

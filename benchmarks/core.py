@@ -11,7 +11,6 @@ about 1.5 s). Target: the load within 2x of the parse.
 
 from __future__ import annotations
 
-import argparse
 import subprocess
 import sys
 import tempfile
@@ -22,7 +21,7 @@ import numpy as np
 import orjson
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import peak_rss_mb  # noqa: E402
+from _util import peak_rss_mb, size_arguments  # noqa: E402
 
 
 def generate(path: Path, n_images: int, n_anns: int, seed: int = 0) -> None:
@@ -68,11 +67,7 @@ def run_step(name: str, path: Path) -> tuple[float, float, str]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--images", type=int, default=100_000)
-    ap.add_argument("--annotations", type=int, default=1_500_000)
-    ap.add_argument("--workdir", type=Path)
-    args = ap.parse_args()
+    args = size_arguments(100_000, annotations=1_500_000)
     with tempfile.TemporaryDirectory(dir=args.workdir) as tmp:
         path = Path(tmp) / "merged.json"
         t = time.perf_counter()

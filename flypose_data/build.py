@@ -16,7 +16,7 @@ import orjson
 
 from . import __version__
 from .convert import convert, resolve_layout, write_result
-from .core.built_set import BuiltSet, merged_image_path, split_merged_name
+from .core.built_set import BuiltSet, merged_image_path
 from .core.person_set import PersonSet, coco_document
 from .errors import FlyposeError
 from .io import (

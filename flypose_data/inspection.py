@@ -27,7 +27,7 @@ import math
 import os
 from collections import Counter
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from .core.built_set import BuiltSet, ImageLocator, locate_images
 from .core.keypoints import KEYPOINT_NAMES, SKELETON
@@ -38,9 +38,10 @@ from .io import read_json
 GT_FIELD, GT_KP_FIELD = "ground_truth", "ground_truth_keypoints"
 PRED_FIELD, PRED_KP_FIELD = "predictions", "predictions_keypoints"
 _FLOAT_FIELDS = ("altitude_m", "gimbal_pitch_deg")
-# Names a label attribute may not take: the Label classes' own fields.
-_RESERVED = {"id", "_id", "label", "tags", "index", "confidence", "attributes", "bounding_box", "mask",
-             "mask_path", "points", "visible", "eval", "eval_id", "filepath", "metadata"}
+# Names an annotation attribute may not take on a label: the Label classes' own fields and ours.
+_RESERVED = {"id", "_id", "_cls", "label", "tags", "index", "confidence", "attributes", "bounding_box", "mask",
+             "mask_path", "points", "visible", "eval", "eval_id", "filepath", "metadata", "annotation_id",
+             "iscrowd", "num_keypoints", "result_index", "score"}
 
 
 def data_home() -> Path:
@@ -133,43 +134,35 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
 
     rows = unique.by_image()
     kp_all = unique.keypoints if unique.has_keypoints.any() else None
-    samples = []
+    attr_types = _attribute_types(unique)
+    samples, gt_boxes, gt_points = [], [], []
     for k, im in enumerate(unique.images):
         w, h = float(im.width), float(im.height)
-        ann_rows = rows[im.id].tolist()
         path = images.path(im.file_name)
         sample = fo.Sample(filepath=str(path) if path is not None else im.file_name,
                            metadata=fo.ImageMetadata(width=im.width, height=im.height),
-                           tags=sorted(tags["samples"].get(k, ())))
-        sample["image_id"] = im.id
-        sample["file_name"] = im.file_name
+                           tags=sorted(tags["samples"].get(k, ())), image_id=im.id, file_name=im.file_name,
+                           repeat=copies[im.file_name])
         for key in IMAGE_ATTRIBUTES:
             value = im.attributes.get(key)
             sample[key] = float(value) if key in _FLOAT_FIELDS and isinstance(value, (int, float)) else value
-        sample["repeat"] = copies[im.file_name]
         dets, kps = [], []
-        for r in ann_rows:
+        for r in rows[im.id].tolist():
             a = unique.annotation_records[r]
             label_tags = sorted(tags["labels"].get(a["id"], ()))
-            attrs = _label_attributes(a)
             if a.get("iscrowd"):
                 label_tags = ["dont_care", *label_tags]
-            evaluation = _gt_eval(matching, a["id"])
+            common = {"tags": label_tags, "annotation_id": a["id"], **_gt_eval(matching, a["id"])}
             x, y, bw, bh = unique.boxes[r].tolist()
-            dets.append(fo.Detection(label="person", bounding_box=[x / w, y / h, bw / w, bh / h],
-                                     tags=label_tags, annotation_id=a["id"], iscrowd=int(a.get("iscrowd", 0)),
-                                     **evaluation, **attrs))
+            dets.append(_label("Detection", bounding_box=[x / w, y / h, bw / w, bh / h],
+                               iscrowd=int(a.get("iscrowd", 0)), **common, **_label_attributes(a, attr_types)))
             if kp_all is not None and unique.has_keypoints[r]:
                 pts, vis = _points(kp_all[r], w, h)
-                kps.append(fo.Keypoint(label="person", points=pts, visible=vis, tags=label_tags,
-                                       annotation_id=a["id"], num_keypoints=sum(1 for v in vis if v > 0),
-                                       **evaluation))
-        sample[GT_FIELD] = fo.Detections(detections=dets)
-        if kp_all is not None:
-            sample[GT_KP_FIELD] = fo.Keypoints(keypoints=kps)
+                kps.append(_label("Keypoint", points=pts, visible=vis, num_keypoints=sum(1 for v in vis if v > 0),
+                                  **common))
         samples.append(sample)
-    if result_list is not None:
-        _add_predictions(fo, samples, result_list, matching, sample_of_image, unique)
+        gt_boxes.append({"_cls": "Detections", "detections": dets})
+        gt_points.append({"_cls": "Keypoints", "keypoints": kps})
 
     dataset = fo.Dataset(name)
     dataset.persistent = persistent
@@ -181,7 +174,31 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
     for key in IMAGE_ATTRIBUTES:
         dataset.add_sample_field(key, fo.FloatField if key in _FLOAT_FIELDS else fo.StringField)
     dataset.add_samples(samples, progress=False)
+    # Labels go in as FiftyOne's stored form in one bulk write per field: building a Label object
+    # per person and adding it with its sample took ~5 ms a person (300 s for 150k); this ~0.1 s.
+    # Reading them back gives ordinary Detection/Keypoint objects (the tests read them so).
+    fields = [(GT_FIELD, fo.Detections, gt_boxes)]
+    if kp_all is not None:
+        fields.append((GT_KP_FIELD, fo.Keypoints, gt_points))
+    if result_list is not None:
+        fields += _predictions(dataset, result_list, matching, sample_of_image, unique, gt_boxes, gt_points)
+    for field, cls, values in fields:
+        dataset.add_sample_field(field, fo.EmbeddedDocumentField, embedded_doc_type=cls)
+        dataset.set_values(field, values, validate=False, progress=False)
+    dataset.add_dynamic_sample_fields()  # label attributes (annotation_id, eval, ...) become filters
     return dataset
+
+
+def _label(cls: str, **fields: Any) -> dict[str, Any]:
+    """One label in FiftyOne's stored form (what `Label.to_dict()` gives)."""
+    return {"_cls": cls, "_id": _object_id(), "label": "person", "attributes": {},
+            **{k: v for k, v in fields.items() if v is not None or k == "eval_id"}}
+
+
+def _object_id():
+    from bson import ObjectId
+
+    return ObjectId()
 
 
 def _default_name(data: Any) -> str:
@@ -192,23 +209,35 @@ def _default_name(data: Any) -> str:
     return "flypose-set"
 
 
-def _label_attributes(record: dict) -> dict[str, Any]:
+def _attribute_types(persons: PersonSet) -> dict[str, type]:
+    """Per annotation attribute key, the type its label attribute gets: its values' own type, or
+    str where sources disagree (VisDrone's source ids are ints, others' strings), so that every
+    key is one filterable field in the App."""
+    seen: dict[str, set[type]] = {}
+    for a in persons.annotation_records:
+        for key, value in (a.get("attributes") or {}).items():
+            if key not in _RESERVED and isinstance(value, (str, int, float, bool)):
+                seen.setdefault(key, set()).add(type(value))
+    return {key: next(iter(types)) if len(types) == 1 else str for key, types in seen.items()}
+
+
+def _label_attributes(record: dict, types: dict[str, type]) -> dict[str, Any]:
     """The annotation's attributes that FiftyOne can store as scalar label attributes."""
     out = {}
     for key, value in (record.get("attributes") or {}).items():
-        if key in _RESERVED or not isinstance(value, (str, int, float, bool)):
-            continue
-        out[key] = value
+        kind = types.get(key)
+        if kind is not None and isinstance(value, (str, int, float, bool)):
+            out[key] = value if type(value) is kind else str(value)
     return out
 
 
-def _points(kp, w: float, h: float) -> tuple[list[tuple[float, float]], list[int]]:
+def _points(kp, w: float, h: float) -> tuple[list[list[float]], list[int]]:
     """Relative points (NaN for v=0, as FiftyOne expects) and the per-point visibility flags."""
     pts, vis = [], []
     for x, y, v in kp.tolist():
         v = int(v)
         vis.append(v)
-        pts.append((x / w, y / h) if v > 0 else (math.nan, math.nan))
+        pts.append([x / w, y / h] if v > 0 else [math.nan, math.nan])
     return pts, vis
 
 
@@ -252,16 +281,20 @@ def _gt_eval(matching, ann_id: int) -> dict[str, Any]:
     return {"eval": matching.gt_status.get(ann_id, "ignored"), "eval_id": m}
 
 
-def _add_predictions(fo, samples: list, results: list[dict], matching, sample_of_image: dict[int, int],
-                     unique: PersonSet) -> None:
+def _predictions(dataset, results: list[dict], matching, sample_of_image: dict[int, int], unique: PersonSet,
+                 gt_boxes: list[dict], gt_points: list[dict]) -> list[tuple[str, Any, list[dict]]]:
+    """The prediction label fields, and the per-sample tp/fp/fn counts set on `dataset`."""
+    import fiftyone as fo
+
     per_sample: dict[int, list[int]] = {}
     for i, r in enumerate(results):
         per_sample.setdefault(sample_of_image[r["image_id"]], []).append(i)
     keypoints = matching.iou_type == "keypoints"
-    for k, sample in enumerate(samples):
+    boxes_out, points_out, tp, fp, fn = [], [], [], [], []
+    for k in range(len(unique)):
         w, h = float(unique.image_sizes[k, 0]), float(unique.image_sizes[k, 1])
         dets, kps = [], []
-        counts = Counter()
+        counts: Counter = Counter()
         for i in per_sample.get(k, ()):
             r = results[i]
             status = matching.result_status[i]
@@ -269,25 +302,25 @@ def _add_predictions(fo, samples: list, results: list[dict], matching, sample_of
             ev = {"eval": status, "eval_id": matching.result_match[i], "result_index": i}
             if "bbox" in r:
                 x, y, bw, bh = (float(v) for v in r["bbox"])
-                dets.append(fo.Detection(label="person", bounding_box=[x / w, y / h, bw / w, bh / h],
-                                         confidence=float(r["score"]), **ev))
+                dets.append(_label("Detection", bounding_box=[x / w, y / h, bw / w, bh / h],
+                                   confidence=float(r["score"]), tags=[], **ev))
             if keypoints:
                 flat = [float(v) for v in r["keypoints"]]
-                kps.append(fo.Keypoint(label="person", points=[(flat[j] / w, flat[j + 1] / h) for j in range(0, len(flat), 3)],
-                                       confidence=flat[2::3], score=float(r["score"]), **ev))
-        sample[PRED_FIELD] = fo.Detections(detections=dets)
-        if keypoints:
-            sample[PRED_KP_FIELD] = fo.Keypoints(keypoints=kps)
-        gt = sample[GT_KP_FIELD if keypoints else GT_FIELD]
-        sample["eval_tp"] = counts["tp"]
-        sample["eval_fp"] = counts["fp"]
-        sample["eval_fn"] = sum(1 for label in _labels(gt) if label["eval"] == "fn")
-
-
-def _labels(labels) -> Iterable:
-    if labels is None:
-        return ()
-    return labels.detections if hasattr(labels, "detections") else labels.keypoints
+                kps.append(_label("Keypoint", points=[[flat[j] / w, flat[j + 1] / h] for j in range(0, len(flat), 3)],
+                                  confidence=flat[2::3], score=float(r["score"]), tags=[], **ev))
+        boxes_out.append({"_cls": "Detections", "detections": dets})
+        points_out.append({"_cls": "Keypoints", "keypoints": kps})
+        gt = gt_points[k]["keypoints"] if keypoints else gt_boxes[k]["detections"]
+        tp.append(counts["tp"])
+        fp.append(counts["fp"])
+        fn.append(sum(1 for label in gt if label.get("eval") == "fn"))
+    for field, values in (("eval_tp", tp), ("eval_fp", fp), ("eval_fn", fn)):
+        dataset.add_sample_field(field, fo.IntField)
+        dataset.set_values(field, values, progress=False)
+    out = [(PRED_FIELD, fo.Detections, boxes_out)]
+    if keypoints:
+        out.append((PRED_KP_FIELD, fo.Keypoints, points_out))
+    return out
 
 
 def launch(dataset, port: int = 5151, wait: bool = True):

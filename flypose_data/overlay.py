@@ -19,7 +19,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from .core.built_set import ImageLocator, locate_images
+from .core.built_set import locate_images, read_image
 from .core.person_set import PersonSet
 from .errors import FlyposeError
 from .images import safe_relative
@@ -206,18 +206,6 @@ def _insets(img: np.ndarray, boxes: list[tuple[float, float, float, float]], wid
     return strip
 
 
-def _read(images: ImageLocator, file_name: str) -> np.ndarray:
-    path = images.path(file_name)
-    if path is None:
-        raise FlyposeError(f"image {file_name!r} is absolute or climbs out of {images.describe()}; refused")
-    if path.exists() and not images.allows(path):
-        raise FlyposeError(f"{path} resolves outside {images.describe()}; refused")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FlyposeError(f"{path}: image not found or unreadable")
-    return img
-
-
 def render_set(data: PersonSet | str | Path, out_dir: str | Path, *, images_root: str | Path | None = None,
                results: str | Path | list | None = None, where: list[str] | None = None, sort: str = "id",
                n: int | None = None, as_grid: bool = False, progress: bool = False,
@@ -240,7 +228,7 @@ def render_set(data: PersonSet | str | Path, out_dir: str | Path, *, images_root
     out_dir = Path(out_dir)
 
     def one(item: Overlay) -> np.ndarray:
-        return draw(unique, item, _read(images, unique.images[item.row].file_name), status_of_gt)
+        return draw(unique, item, read_image(images, unique.images[item.row].file_name), status_of_gt)
 
     written: list[Path] = []
     if as_grid:

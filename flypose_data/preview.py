@@ -4,31 +4,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from .augment import TopDownAffine, apply_to_annotations, load_preset
-from .core.built_set import ImageLocator, locate_images
+from .core.built_set import locate_images, read_image
 from .core.person_set import PersonSet
 from .errors import FlyposeError
 from .render import draw_annotations, fit_tile, grid, label, write_png
 
 POSE_TILE = (192, 256)
 DETECTION_TILE = (320, 240)
-
-
-def _read(images: ImageLocator, file_name: str) -> np.ndarray:
-    # The name must stay under the root; symlinks are followed where they stay inside the roots
-    # (a `build --link` tree is made of links into the roots its manifest names).
-    path = images.path(file_name)
-    if path is None:
-        raise FlyposeError(f"image {file_name!r} is absolute or climbs out of {images.describe()}; refused")
-    if path.exists() and not images.allows(path):
-        raise FlyposeError(f"{path} resolves outside {images.describe()}; refused")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FlyposeError(f"{path}: image not found or unreadable (check --images-root)")
-    return img
 
 
 def preview(dataset: str | Path, images_root: str | Path | None = None, preset: str = "aerial_pose", n: int = 16,
@@ -53,7 +38,7 @@ def preview(dataset: str | Path, images_root: str | Path | None = None, preset: 
         anns = [persons.annotation_records[r] for r in rows_of[im.id].tolist()]
         if not anns:
             continue
-        img = _read(images, im.file_name)
+        img = read_image(images, im.file_name)
         if per_person:
             for a in anns:
                 if a.get("iscrowd") or len(tiles) >= 2 * n:

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from . import __version__
-from .core.built_set import ImageLocator, locate_images
+from .core.built_set import ImageLocator, locate_images, read_image
 from .core.keypoints import KEYPOINT_NAMES
 from .core.person_set import PersonSet, bin_label
 from .errors import FlyposeError
@@ -114,12 +114,10 @@ class _Thumbs:
         k = self.row_of_id.get(image_id)
         if k is None or self.images is None:
             return None
-        path = self.images.path(self.persons.images[k].file_name)
-        if path is None or not path.is_file() or not self.images.allows(path):
-            return None
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            return None
+        try:
+            img = read_image(self.images, self.persons.images[k].file_name)
+        except FlyposeError:
+            return None  # the page says "not readable" instead of a thumbnail
         rows = self.rows[image_id]
         ann_row = next((r for r in rows.tolist() if self.persons.annotation_records[r]["id"] == annotation_id), None)
         if ann_row is None:

@@ -155,6 +155,22 @@ class BuiltSet:
         return [self.path(n) for n in ps.file_names]
 
 
+def read_image(images: ImageLocator, file_name: str):
+    """The BGR image of `file_name` (OpenCV), checked against the locator's roots first: a name
+    that climbs out, or a symlink that leaves the roots, is refused, never read."""
+    import cv2
+
+    path = images.path(file_name)
+    if path is None:
+        raise FlyposeError(f"image {file_name!r} is absolute or climbs out of {images.describe()}; refused")
+    if path.exists() and not images.allows(path):
+        raise FlyposeError(f"{path} resolves outside {images.describe()}; refused")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FlyposeError(f"{path}: image not found or unreadable (check --images-root)")
+    return img
+
+
 def locate_images(dataset: str | Path | None, images_root: str | Path | None) -> ImageLocator | None:
     """The images of `dataset`: under `images_root` when one is given, else through the manifest
     when `dataset` is a built set's file, else None."""
