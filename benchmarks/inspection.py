@@ -11,7 +11,9 @@ Uses a throwaway FiftyOne database (FIFTYONE_DATABASE_DIR in the work folder).
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -29,9 +31,12 @@ REPO = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     args = size_arguments(10_000, persons=150_000, render=200)
+    # the database folder goes at exit, after fiftyone has stopped mongod (atexit: last in, first out)
+    db = tempfile.mkdtemp(prefix="flypose-bench-fiftyone-", dir=args.workdir)
+    atexit.register(shutil.rmtree, db, True)
+    os.environ["FIFTYONE_DATABASE_DIR"] = db
     with tempfile.TemporaryDirectory(dir=args.workdir) as tmp:
         tmp = Path(tmp)
-        os.environ["FIFTYONE_DATABASE_DIR"] = str(tmp / "db")
         from flypose_data.build import build
         from flypose_data.inspection import import_fiftyone, to_fiftyone
         from flypose_data.overlay import render_set

@@ -174,6 +174,9 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
     for key in IMAGE_ATTRIBUTES:
         dataset.add_sample_field(key, fo.FloatField if key in _FLOAT_FIELDS else fo.StringField)
     dataset.add_samples(samples, progress=False)
+    # No Sample object may outlive its insert: FiftyOne reloads every live one after each bulk
+    # write below (measured: 60 s of a 65 s load of 15k persons).
+    del samples
     # Labels go in as FiftyOne's stored form in one bulk write per field: building a Label object
     # per person and adding it with its sample took ~5 ms a person (300 s for 150k); this ~0.1 s.
     # Reading them back gives ordinary Detection/Keypoint objects (the tests read them so).
