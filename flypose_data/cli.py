@@ -191,14 +191,16 @@ def stats_cmd(file, by, csv_path, json_path, plot_path):
 @click.option("--area-ranges", default="coco", show_default=True, help="coco, tiny (adds TinyPerson's), or a YAML/JSON file.")
 @click.option("--sigmas", type=click.Path(path_type=Path), help="OKS sigmas: a YAML/JSON list or {keypoint: sigma}.")
 @click.option("--by", help="Also evaluate per value of an image attribute (e.g. source).")
+@click.option("--category", help="The category to evaluate: a name or an id, or 'all' (default: person, by name).")
 @click.option("--json", "json_path", type=click.Path(path_type=Path), help="Write the numbers as JSON.")
 @click.option("--plot", "plot_path", type=click.Path(path_type=Path), help="Write PR curves as PNG.")
-def eval_cmd(gt, results, iou_type, max_dets, area_ranges, sigmas, by, json_path, plot_path):
+def eval_cmd(gt, results, iou_type, max_dets, area_ranges, sigmas, by, category, json_path, plot_path):
     """Score RESULTS (a COCO results list) against GT exactly as pycocotools does, and more."""
     from .evaluate import evaluate, format_summary, plot_pr
     from .io import write_json
 
-    res = evaluate(gt, results, iou_type, max_dets=max_dets, area_ranges=area_ranges, sigmas=sigmas, by=by)
+    res = evaluate(gt, results, iou_type, max_dets=max_dets, area_ranges=area_ranges, sigmas=sigmas, by=by,
+                   category=category)
     click.echo(format_summary(res))
     if json_path:
         write_json(json_path, res.to_dict(), indent=True)
@@ -210,13 +212,18 @@ def eval_cmd(gt, results, iou_type, max_dets, area_ranges, sigmas, by, json_path
 
 @main.command("eval-table")
 @click.argument("suite", type=click.Path(path_type=Path))
-@click.option("--format", "fmt", type=click.Choice(["markdown", "csv"]), default="markdown", show_default=True)
-def eval_table_cmd(suite, fmt):
-    """AP and AR per test set of SUITE.yaml and their image-weighted average, as in the paper."""
+@click.option("--format", "fmt", type=click.Choice(["markdown", "csv", "json"]), default="markdown", show_default=True)
+@click.option("--digits", default=2, show_default=True, help="Decimals of the markdown table (the paper shows 2).")
+def eval_table_cmd(suite, fmt, digits):
+    """AP and AR per test set of SUITE.yaml and their weighted average, as in the paper's Table 2."""
     from .eval_table import format_csv, format_markdown, run_suite
+    from .io import dumps_json
 
     table = run_suite(suite)
-    click.echo(format_markdown(table) if fmt == "markdown" else format_csv(table), nl=fmt == "markdown")
+    if fmt == "json":
+        click.echo(dumps_json(table.to_dict(), indent=True).decode(), nl=False)
+    else:
+        click.echo(format_markdown(table, digits) if fmt == "markdown" else format_csv(table), nl=fmt == "markdown")
 
 
 @main.command("augment-preview")

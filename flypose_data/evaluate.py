@@ -44,7 +44,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import FlyposeError
-from .io import gc_paused, read_json, read_yaml
+from .io import gc_paused, read_json, read_mapping_file
 from .core.geometry import COCO_SIZE_RANGES, TINY_RANGE, TINY_SIZE_RANGES, area_ranges
 from .core.person_set import PersonSet
 from .core.keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
@@ -81,11 +81,14 @@ class EvalResult:
     precision: np.ndarray | None = None     # [T, R, A, M] for the person category
     iou_thresholds: np.ndarray | None = None
     recall_thresholds: np.ndarray | None = None
+    category: str | None = None             # the evaluated category's name, or 'all'
+    images_with_persons: int | None = None  # images with a non-crowd object of the category
 
     def to_dict(self) -> dict[str, Any]:
         out = {
             "iou_type": self.iou_type, "stats": self.stats, "named": self.named,
-            "max_dets": self.max_dets, "images": self.images,
+            "max_dets": self.max_dets, "images": self.images, "category": self.category,
+            "images_with_persons": self.images_with_persons,
             "area_ranges": {k: list(v) for k, v in self.area_ranges.items()},
             "per_size": self.per_size, "warnings": self.warnings,
         }
@@ -109,15 +112,49 @@ def _load(obj: Any, what: str) -> Any:
     return obj
 
 
-def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False) -> tuple[dict, list[str]]:
-    """`gt` as COCOeval accepts it: `area` and `iscrowd` filled in where missing.
+def select_category(gt: dict, category: str | int | None, source: str = "ground truth") -> dict | None:
+    """The category to evaluate: 'person' by name (any id) by default, a name or an id, or None for
+    'all'. A ground truth with one category and none named person evaluates that one."""
+    cats = [c for c in gt.get("categories") or [] if isinstance(c, dict)]
+    if category in ("all", "ALL"):
+        return None
+    if category is None:
+        person = [c for c in cats if c.get("name") == "person"]
+        if person:
+            return person[0]
+        if len(cats) <= 1:
+            return cats[0] if cats else {"id": 1, "name": "person"}
+        raise FlyposeError(f"{source}: no category named 'person' among {', '.join(repr(c.get('name')) for c in cats)}; "
+                           "pass --category NAME|ID|all")
+    key = str(category)
+    found = [c for c in cats if str(c.get("id")) == key] or [c for c in cats if c.get("name") == key]
+    if not found:
+        raise FlyposeError(f"{source}: no category {category!r}; the categories are "
+                           + ", ".join(f"{c.get('id')}:{c.get('name')}" for c in cats))
+    return found[0]
 
-    The caller's dicts are copied unless `owned` (loaded here from a file: no one else holds them).
+
+def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False,
+               category: dict | None = None, iou_type: str = "bbox") -> tuple[dict, list[str]]:
+    """`gt` as COCOeval accepts it: only `category`'s annotations (all with None); `area`,
+    `iscrowd` and (for keypoints) `num_keypoints` filled in where missing, each with a warning.
+
+    A duplicated annotation id is refused: pycocotools looks ids up in a dict (the last record
+    wins) but lists both per image, so it scores two copies of one record. The caller's dicts are
+    copied unless `owned` (loaded here from a file: no one else holds them).
     """
     warnings = []
     anns = []
-    missing_area = missing_crowd = 0
-    for a in gt.get("annotations", []):
+    missing_area = missing_crowd = missing_nkpt = left_out = 0
+    seen: dict[int, int] = {}
+    for i, a in enumerate(gt.get("annotations", [])):
+        if category is not None and a.get("category_id", category["id"]) != category["id"]:
+            left_out += 1
+            continue
+        if a.get("id") in seen:
+            raise FlyposeError(f"{source}: annotations[{i}].id {a['id']} is also the id of annotations[{seen[a['id']]}]; "
+                               "pycocotools would score one of them twice. Give every annotation its own id")
+        seen[a.get("id")] = i
         if not owned:
             a = dict(a)
         if "area" not in a:
@@ -126,20 +163,37 @@ def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False) -> t
         if "iscrowd" not in a:
             a["iscrowd"] = 0
             missing_crowd += 1
+        if iou_type == "keypoints" and "num_keypoints" not in a and isinstance(a.get("keypoints"), list):
+            a["num_keypoints"] = sum(1 for v in a["keypoints"][2::3] if v > 0)
+            missing_nkpt += 1
         anns.append(a)
     if missing_area:
         warnings.append(f"{source}: {missing_area} annotation(s) had no 'area'; used w*h of the box")
     if missing_crowd:
         warnings.append(f"{source}: {missing_crowd} annotation(s) had no 'iscrowd'; used 0")
+    if missing_nkpt:
+        warnings.append(f"{source}: {missing_nkpt} annotation(s) had no 'num_keypoints'; counted the points with v > 0 "
+                        "(pycocotools raises without it)")
+    if left_out:
+        warnings.append(f"{source}: {left_out} ground-truth object(s) of other categories left out "
+                        f"(evaluating {category['name']!r}; --category all evaluates every category)")
+    if 0 in seen:
+        warnings.append(f"{source}: annotations[{seen[0]}] has id 0, which pycocotools reads as 'no match': a "
+                        "detection matched to it counts as a false positive. Scored with pycocotools itself so the "
+                        "number is the reference's; renumber the ids from 1 for a score without that quirk")
     cats = gt.get("categories") or [{"id": 1, "name": "person"}]
+    if category is not None:
+        cats = [category]
     return {**gt, "annotations": anns, "categories": cats}, warnings
 
 
 def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_keypoints: int,
-                  source: str = "results", owned: bool = False) -> list[dict]:
+                  source: str = "results", owned: bool = False, keep: set | None = None,
+                  warnings: list[str] | None = None) -> list[dict]:
     """Validate a COCO results list; errors name the result index and what is wrong.
 
-    The engine numbers results in place, so the caller's dicts are copied unless `owned`.
+    With `keep`, results of the ground truth's other categories are left out (and counted in
+    `warnings`). The engine numbers results in place, so the caller's dicts are copied unless `owned`.
     """
     if isinstance(results, dict) and "images" in results:
         raise FlyposeError(f"{source}: this is a COCO dataset, not a results list; results are a json "
@@ -147,10 +201,14 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
     if not isinstance(results, list):
         raise FlyposeError(f"{source}: expected a COCO results list (a json array of detections)")
     out = []
+    left_out = 0
     for i, r in enumerate(results):
         where = f"{source}[{i}]"
         if not isinstance(r, dict):
             raise FlyposeError(f"{where}: a detection must be an object")
+        if keep is not None and r.get("category_id", 1) not in keep and r.get("category_id", 1) in cat_ids:
+            left_out += 1
+            continue
         if r.get("image_id") not in image_ids:
             raise FlyposeError(f"{where}: image_id {r.get('image_id')!r} is not in the ground truth; "
                                "results must use the ground truth's image ids")
@@ -180,6 +238,8 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
             out.append(r)
         else:
             out.append({**r, "category_id": r.get("category_id", 1)})
+    if left_out and warnings is not None:
+        warnings.append(f"{source}: {left_out} result(s) of other categories left out")
     return out
 
 
@@ -190,8 +250,9 @@ def parse_max_dets(value: str | Sequence[int] | None, gt: dict, iou_type: str) -
         return default
     if isinstance(value, str) and value.strip() == "auto":
         per_image: dict[int, int] = {}
-        for a in gt["annotations"]:
-            per_image[a["image_id"]] = per_image.get(a["image_id"], 0) + 1
+        for a in gt["annotations"]:  # the evaluated category only (prepare_gt), persons not don't-care
+            if not a.get("iscrowd"):
+                per_image[a["image_id"]] = per_image.get(a["image_id"], 0) + 1
         most = max(per_image.values(), default=0)
         return [*default[:-1], max(default[-1], most)]
     if isinstance(value, str):
@@ -221,7 +282,7 @@ def parse_area_ranges(value: str | dict | None, iou_type: str = "bbox") -> dict[
         return ranges
     if value == "tiny":
         return {**ranges, **TINY_AREA_RANGES}
-    data = value if isinstance(value, dict) else read_yaml(value)
+    data = value if isinstance(value, dict) else read_mapping_file(value)
     if not isinstance(data, dict):
         raise FlyposeError(f"{value}: area ranges must be a mapping label: [min_area, max_area] (px^2)")
     for label, rng in data.items():
@@ -240,7 +301,7 @@ def parse_sigmas(value: str | Sequence[float] | None, n_keypoints: int) -> list[
     if value is None:
         sigmas: Any = list(OKS_SIGMAS)
     elif isinstance(value, (str, Path)):
-        sigmas = read_yaml(value)
+        sigmas = read_mapping_file(value)
         if isinstance(sigmas, dict):
             missing = [n for n in KEYPOINT_NAMES if n not in sigmas]
             if missing:
@@ -288,6 +349,11 @@ class _Loaded:
     gt_kp: np.ndarray | None          # [n, K, 3]
     dt_image: np.ndarray
     dt_kp: np.ndarray | None          # [n, K, 3], in input order
+    # pycocotools itself scores a ground truth with annotation id 0 (it reads match id 0 as 'no
+    # match', hotcoco does not): then the dicts are kept for it
+    reference_engine: bool = False
+    gt_dict: dict | None = None
+    dt_list: list | None = None
 
 
 def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
@@ -312,7 +378,8 @@ def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
         gt_nkpt=np.fromiter((a.get("num_keypoints", 0) for a in anns), np.int64, n),
         gt_kp=(_keypoint_matrix([a if a.get("keypoints") else {"keypoints": [0] * 3 * k} for a in anns], k)
                if iou_type == "keypoints" else None),
-        dt_image=np.zeros(0, np.int64), dt_kp=None)
+        dt_image=np.zeros(0, np.int64), dt_kp=None,
+        reference_engine=any(a["id"] == 0 for a in anns), gt_dict=gt if any(a["id"] == 0 for a in anns) else None)
 
 
 def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int) -> None:
@@ -321,32 +388,84 @@ def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int) ->
             loaded.coco_dt = loaded.coco_gt.loadRes(results)
     loaded.dt_image = np.fromiter((r["image_id"] for r in results), np.int64, len(results))
     loaded.dt_kp = _keypoint_matrix(results, k) if iou_type == "keypoints" else None
+    if loaded.reference_engine:
+        loaded.dt_list = results
 
 
-def _run_engine(loaded: _Loaded, iou_type: str, max_dets: list[int],
-                area_ranges: dict[str, tuple[float, float]], sigmas: list[float] | None,
-                image_ids: list[int] | None = None) -> EngineRun:
-    """hotcoco's COCOeval (Rust, pycocotools-exact: see the parity suite) with our parameters."""
-    from hotcoco import COCOeval
+def _engine_eval(loaded: _Loaded, iou_type: str, max_dets: list[int], area_ranges: dict[str, tuple[float, float]],
+                 sigmas: list[float] | None, image_ids: list[int] | None):
+    """An evaluated COCOeval with our parameters: hotcoco's (Rust, pycocotools-exact: see the parity
+    suite), or pycocotools' own for a ground truth with annotation id 0 (see _Loaded)."""
+    if loaded.reference_engine:
+        import copy
 
+        from pycocotools.coco import COCO
+        from pycocotools.cocoeval import COCOeval
+
+        with contextlib.redirect_stdout(io.StringIO()):
+            coco_gt = COCO()
+            coco_gt.dataset = copy.deepcopy(loaded.gt_dict)
+            coco_gt.createIndex()
+            coco_dt = coco_gt.loadRes(copy.deepcopy(loaded.dt_list))
+            ev = COCOeval(coco_gt, coco_dt, iou_type)
+    else:
+        from hotcoco import COCOeval
+
+        with contextlib.redirect_stdout(io.StringIO()):
+            ev = COCOeval(loaded.coco_gt, loaded.coco_dt, iou_type)
     with contextlib.redirect_stdout(io.StringIO()):
-        ev = COCOeval(loaded.coco_gt, loaded.coco_dt, iou_type)
         params = ev.params
         params.maxDets = list(max_dets)
         params.areaRng = [list(v) for v in area_ranges.values()]
         params.areaRngLbl = list(area_ranges)
         if sigmas is not None:
-            params.kpt_oks_sigmas = list(sigmas)
+            params.kpt_oks_sigmas = np.asarray(sigmas) if loaded.reference_engine else list(sigmas)
         if image_ids is not None:
             params.imgIds = sorted(image_ids)
         ev.params = params
         ev.evaluate()
+    return ev
+
+
+def _diagnostics(ev, loaded: _Loaded, threshold: float) -> dict[str, Any]:
+    """hotcoco's image_diagnostics keys (dt_status, dt_match, gt_status, gt_match, iou_thr) for
+    area 'all' (the first range) and the last cap; from evalImgs when pycocotools ran."""
+    if not loaded.reference_engine:
+        return ev.image_diagnostics(iou_thr=threshold)
+    t = int(np.argmin(np.abs(np.asarray(ev.params.iouThrs) - threshold)))
+    out: dict[str, Any] = {"dt_status": {}, "dt_match": {}, "gt_status": {}, "gt_match": {},
+                           "iou_thr": float(ev.params.iouThrs[t])}
+    first_area, last_cap = list(ev.params.areaRng[0]), ev.params.maxDets[-1]
+    for e in ev.evalImgs:
+        if e is None or list(e["aRng"]) != first_area or e["maxDet"] != last_cap:
+            continue
+        for d, m, ig in zip(e["dtIds"], e["dtMatches"][t], e["dtIgnore"][t]):
+            if ig:
+                continue
+            out["dt_status"][d] = "tp" if m > 0 else "fp"
+            if m > 0:
+                out["dt_match"][d] = int(m)
+        for g, m, ig in zip(e["gtIds"], e["gtMatches"][t], e["gtIgnore"]):
+            if ig:
+                continue
+            out["gt_status"][g] = "matched" if m > 0 else "fn"
+            if m > 0:
+                out["gt_match"][g] = int(m)
+    return out
+
+
+def _run_engine(loaded: _Loaded, iou_type: str, max_dets: list[int],
+                area_ranges: dict[str, tuple[float, float]], sigmas: list[float] | None,
+                image_ids: list[int] | None = None) -> EngineRun:
+    """accumulate() over the engine's evaluate(), and for keypoints the matches at OKS 0.5."""
+    ev = _engine_eval(loaded, iou_type, max_dets, area_ranges, sigmas, image_ids)
+    with contextlib.redirect_stdout(io.StringIO()):
         ev.accumulate()
     matches: dict[int, int] = {}
     if iou_type == "keypoints":
         # pairs at threshold 0.5 (area 'all', last cap): the same as pycocotools' dtMatches[0]
         # (tests/test_evaluate.py checks), and far cheaper than converting eval_imgs
-        for dt_id, gt_id in ev.image_diagnostics(iou_thr=0.5)["dt_match"].items():
+        for dt_id, gt_id in _diagnostics(ev, loaded, 0.5)["dt_match"].items():
             matches[int(dt_id) - 1] = int(gt_id)  # loadRes numbers results 1..N in input order
     return EngineRun(np.asarray(ev.eval["precision"]), np.asarray(ev.eval["recall"]),
                      np.asarray(ev.params.iouThrs), np.asarray(ev.params.recThrs), matches)
@@ -430,36 +549,59 @@ def _per_keypoint(matches: dict[int, int], loaded: _Loaded, sigmas: list[float])
             "rule": "exp(-d^2 / (2 * area * (2*sigma)^2)) per labelled GT keypoint, pairs matched at OKS 0.5"}
 
 
-@gc_paused()
-def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bbox", *,
-             max_dets: str | Sequence[int] | None = None, area_ranges: str | dict | None = None,
-             sigmas: str | Sequence[float] | None = None, by: str | None = None) -> EvalResult:
-    """Evaluate `results` against `gt` as pycocotools does (see the module notes for the extras)."""
+@dataclass
+class _Inputs:
+    loaded: _Loaded
+    caps: list[int]
+    sigmas: list[float] | None
+    warnings: list[str]
+    category: dict | None
+
+
+def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, category: Any) -> _Inputs:
+    """Ground truth and results checked, filtered to the category and loaded into the engine."""
     if iou_type not in ("bbox", "keypoints"):
         raise FlyposeError(f"--type {iou_type!r}: choose bbox or keypoints")
     gt_src = str(gt) if isinstance(gt, (str, Path)) else "ground truth"
     res_src = str(results) if isinstance(results, (str, Path)) else "results"
-    gt_data, warnings = prepare_gt(_load(gt, "gt"), gt_src, owned=isinstance(gt, (str, Path)))
+    raw = _load(gt, "gt")
+    cat = select_category(raw, category, gt_src)
+    all_cat_ids = {c["id"] for c in raw.get("categories") or [{"id": 1}]}
+    gt_data, warnings = prepare_gt(raw, gt_src, owned=isinstance(gt, (str, Path)), category=cat, iou_type=iou_type)
+    del raw
     if not gt_data["images"]:
         raise FlyposeError(f"{gt_src}: the ground truth has no images")
     n_kpts = len(gt_data["categories"][0].get("keypoints") or KEYPOINT_NAMES)
     caps = parse_max_dets(max_dets, gt_data, iou_type)
-    ranges = parse_area_ranges(area_ranges, iou_type)
     kpt_sigmas = parse_sigmas(sigmas, n_kpts) if iou_type == "keypoints" else None
     image_ids = {im["id"] for im in gt_data["images"]}
-    cat_ids = {c["id"] for c in gt_data["categories"]}
     # One side at a time in Python: the engine and a few columns keep what is needed afterwards,
     # so the ground truth's dicts are gone before the results' are read (most of the memory).
     loaded = _load_gt(gt_data, iou_type, n_kpts)
     del gt_data
-    dets = check_results(_load(results, "results"), image_ids, cat_ids, iou_type, n_kpts, res_src,
-                         owned=isinstance(results, (str, Path)))
+    dets = check_results(_load(results, "results"), image_ids, all_cat_ids, iou_type, n_kpts, res_src,
+                         owned=isinstance(results, (str, Path)), keep=None if cat is None else {cat["id"]},
+                         warnings=warnings)
     if not dets:
         warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)")
     _add_results(loaded, dets, iou_type, n_kpts)
-    del dets
+    return _Inputs(loaded, caps, kpt_sigmas, warnings, cat)
 
-    result = _evaluate_once(loaded, iou_type, caps, ranges, kpt_sigmas, None, warnings)
+
+@gc_paused()
+def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bbox", *,
+             max_dets: str | Sequence[int] | None = None, area_ranges: str | dict | None = None,
+             sigmas: str | Sequence[float] | None = None, by: str | None = None,
+             category: str | int | None = None) -> EvalResult:
+    """Evaluate `results` against `gt` as pycocotools does (see the module notes for the extras).
+
+    `category`: 'person' by name by default, a name or an id, or 'all' (pycocotools' mean over
+    every category)."""
+    ranges = parse_area_ranges(area_ranges, iou_type)
+    inp = _inputs(gt, results, iou_type, max_dets, sigmas, category)
+    loaded, caps, kpt_sigmas = inp.loaded, inp.caps, inp.sigmas
+    result = _evaluate_once(loaded, iou_type, caps, ranges, kpt_sigmas, None, inp.warnings)
+    result.category = "all" if inp.category is None else inp.category.get("name")
     if by:
         groups: dict[str, list[int]] = {}
         for im in loaded.images:
@@ -477,8 +619,12 @@ def _evaluate_once(loaded: _Loaded, iou_type: str, caps: list[int], ranges: dict
     images = len(image_ids) if image_ids is not None else len(loaded.images)
     ids = np.asarray(sorted(image_ids), np.int64) if image_ids is not None else None
     has_dets = len(loaded.dt_image) > 0 if ids is None else bool(np.isin(loaded.dt_image, ids).any())
+    counted = loaded.gt_image[loaded.gt_crowd == 0]
+    with_persons = len(np.unique(counted if ids is None else counted[np.isin(counted, ids)]))
     if not has_dets:
-        return _empty_result(loaded, iou_type, caps, ranges, ids, images, warnings)
+        result = _empty_result(loaded, iou_type, caps, ranges, ids, images, warnings)
+        result.images_with_persons = with_persons
+        return result
     run = _run_engine(loaded, iou_type, caps, ranges, sigmas, image_ids)
     precision, recall, iou_thrs = run.precision, run.recall, run.iou_thresholds
     stats = summarize(precision, recall, iou_thrs, labels, caps, iou_type)
@@ -495,6 +641,7 @@ def _evaluate_once(loaded: _Loaded, iou_type: str, caps: list[int], ranges: dict
                         recall_thresholds=run.recall_thresholds)
     if iou_type == "keypoints":
         result.per_keypoint = _per_keypoint(run.matches, loaded, sigmas)
+    result.images_with_persons = with_persons
     return result
 
 
@@ -553,42 +700,21 @@ class Matching:
 @gc_paused()
 def match(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bbox", *,
           threshold: float = 0.5, max_dets: str | Sequence[int] | None = "auto",
-          sigmas: str | Sequence[float] | None = None) -> Matching:
+          sigmas: str | Sequence[float] | None = None, category: str | int | None = None) -> Matching:
     """Match `results` to `gt` at `threshold` (IoU for boxes, OKS for keypoints)."""
-    from hotcoco import COCOeval
-
-    if iou_type not in ("bbox", "keypoints"):
-        raise FlyposeError(f"iou_type {iou_type!r}: choose bbox or keypoints")
-    gt_src = str(gt) if isinstance(gt, (str, Path)) else "ground truth"
-    res_src = str(results) if isinstance(results, (str, Path)) else "results"
-    gt_data, _ = prepare_gt(_load(gt, "gt"), gt_src, owned=isinstance(gt, (str, Path)))
-    n_kpts = len(gt_data["categories"][0].get("keypoints") or KEYPOINT_NAMES)
-    caps = parse_max_dets(max_dets, gt_data, iou_type)
-    kpt_sigmas = parse_sigmas(sigmas, n_kpts) if iou_type == "keypoints" else None
-    dets = check_results(_load(results, "results"), {im["id"] for im in gt_data["images"]},
-                         {c["id"] for c in gt_data["categories"]}, iou_type, n_kpts, res_src)
-    gt_ids = [a["id"] for a in gt_data["annotations"]]
-    loaded = _load_gt(gt_data, iou_type, n_kpts)
-    del gt_data
-    status, matched = ["ignored"] * len(dets), [None] * len(dets)
+    inp = _inputs(gt, results, iou_type, max_dets, sigmas, category)
+    loaded = inp.loaded
+    gt_ids = list(loaded.gt_row)
+    n_dets = len(loaded.dt_image)
+    status, matched = ["ignored"] * n_dets, [None] * n_dets
     gt_status: dict[int, str] = {i: "ignored" for i in gt_ids}
     gt_match: dict[int, int | None] = {i: None for i in gt_ids}
-    if dets:
-        _add_results(loaded, dets, iou_type, n_kpts)
-        with contextlib.redirect_stdout(io.StringIO()):
-            ev = COCOeval(loaded.coco_gt, loaded.coco_dt, iou_type)
-            params = ev.params
-            params.maxDets = list(caps)
-            params.areaRng = [[0.0, 1e10]]
-            params.areaRngLbl = ["all"]
-            if kpt_sigmas is not None:
-                params.kpt_oks_sigmas = list(kpt_sigmas)
-            ev.params = params
-            ev.evaluate()
-        diag = ev.image_diagnostics(iou_thr=threshold)
-        # loadRes numbers results 1..N in input order
+    if n_dets:
+        ev = _engine_eval(loaded, iou_type, inp.caps, {"all": (0.0, 1e10)}, inp.sigmas, None)
+        diag = _diagnostics(ev, loaded, threshold)
+        threshold = diag["iou_thr"]
         for dt_id, st in diag["dt_status"].items():
-            status[int(dt_id) - 1] = st
+            status[int(dt_id) - 1] = st  # results are numbered 1..N in input order
         for dt_id, gt_id in diag["dt_match"].items():
             matched[int(dt_id) - 1] = int(gt_id)
         for gt_id, st in diag["gt_status"].items():
@@ -600,7 +726,7 @@ def match(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bb
         for gt_id, r in zip(gt_ids, real.tolist()):
             if r:
                 gt_status[gt_id] = "fn"
-    return Matching(iou_type=iou_type, threshold=float(diag["iou_thr"]) if dets else threshold, max_dets=caps,
+    return Matching(iou_type=iou_type, threshold=float(threshold), max_dets=inp.caps,
                     result_status=status, result_match=matched, gt_status=gt_status, gt_match=gt_match)
 
 

@@ -88,7 +88,29 @@ def loads_json(raw: bytes, source: str | os.PathLike) -> Any:
     try:
         return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
+        bad = _non_finite_token(raw, getattr(exc, "pos", 0))
+        if bad is not None:
+            token, line, col = bad
+            raise FlyposeError(f"{source} line {line} column {col}: {token} is not a JSON number (Python's json.dump "
+                               "writes it for a float that is not finite); write finite numbers, or "
+                               "json.dump(..., allow_nan=False) to find where they come from") from None
         raise FlyposeError(f"{source}: not valid JSON ({exc}); fix the file or re-export it") from None
+
+
+def _non_finite_token(raw: bytes, pos: int) -> tuple[str, int, int] | None:
+    """NaN / Infinity / -Infinity where the parser stopped: (token, line, column), 1-based."""
+    for token in (b"NaN", b"-Infinity", b"Infinity"):
+        for start in (pos, pos - 1):
+            if start >= 0 and raw.startswith(token, start):
+                line = raw.count(b"\n", 0, start) + 1
+                col = start - (raw.rfind(b"\n", 0, start) + 1) + 1
+                return token.decode(), line, col
+    return None
+
+
+def read_mapping_file(path: str | os.PathLike) -> Any:
+    """A .json file as JSON, anything else as YAML (YAML 1.1 reads JSON's 1e10 as a string)."""
+    return read_json(path) if str(path).lower().endswith(".json") else read_yaml(path)
 
 
 def read_yaml(path: str | os.PathLike) -> Any:

@@ -86,7 +86,8 @@ def test_auto_max_dets_reports_real_values_where_pycocotools_prints_minus_one():
     gt = person_set(5, (150, 200), seed=7, size_range=(4, 24))
     dets = detections(gt, seed=1, false_per_image=20)
     ours = evaluate(gt, dets, "bbox", max_dets="auto")
-    most = max(np.bincount([a["image_id"] for a in gt["annotations"]]))
+    # the cap covers the most persons (not don't-care regions) in one image
+    most = max(np.bincount([a["image_id"] for a in gt["annotations"] if not a["iscrowd"]]))
     assert ours.max_dets == [1, 10, int(most)]
     ref = reference(gt, dets, "bbox", max_dets=ours.max_dets)
     assert ref.stats[0] == -1  # the reference's quirk: AP is read at maxDets=100
