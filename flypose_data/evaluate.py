@@ -731,7 +731,9 @@ def match(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bb
 
 
 def format_summary(result: EvalResult) -> str:
-    lines = [f"{result.iou_type} evaluation on {result.images} images, maxDets {result.max_dets}"]
+    of = f" of {result.category!r}" if result.category and result.category != "all" else (
+        " of every category (mean)" if result.category == "all" else "")
+    lines = [f"{result.iou_type} evaluation{of} on {result.images} images, maxDets {result.max_dets}"]
     for name, value in result.named.items():
         lines.append(f"  {name:<12} {value:7.4f}")
     if result.reference_stats is not None:
