@@ -361,6 +361,8 @@ def release_build_cmd(release_yaml, annotations, images_dir, dist):
     from .release import build_release
 
     built = build_release(release_yaml, annotations, images_dir, dist)
+    for w in built.warnings:
+        click.echo(f"warning: {w}", err=True)
     s = built.stats
     click.echo(f"{built.folder}: {s['images']} images, {s['persons']} persons, altitude "
                f"{s['altitude_m']['min']:g}-{s['altitude_m']['max']:g} m "

@@ -104,6 +104,51 @@ def load_release(path: str | Path) -> ReleaseMeta:
     return ReleaseMeta(data=data, path=path, attributes=attributes)
 
 
+def licence_known(meta: ReleaseMeta) -> bool:
+    return str(meta.data["licence"].get("id", "")).lower() not in ("", "unknown")
+
+
+def _licence_line(meta: ReleaseMeta) -> str:
+    lic = meta.data["licence"]
+    if not licence_known(meta):
+        return lic["name"]
+    return f"{lic['name']} ({lic['id']}, {lic['url']})"
+
+
+def open_points(meta: ReleaseMeta) -> list[str]:
+    """What keeps a release from being final: an unstated licence, no publication date, and any
+    value of release.yaml still marked as a placeholder."""
+    points = []
+    if not licence_known(meta):
+        points.append("the licence is not published (licence.id: unknown)")
+    if not meta.data.get("date_published"):
+        points.append("no date_published")
+
+    def walk(value: Any, where: str) -> None:
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(v, f"{where}.{k}" if where else str(k))
+        elif isinstance(value, list):
+            for i, v in enumerate(value):
+                walk(v, f"{where}[{i}]")
+        elif isinstance(value, str) and ("placeholder" in value.lower() or "todo" in value.lower().split()):
+            points.append(f"{where} is a placeholder")
+
+    walk({k: v for k, v in meta.data.items() if k not in ("images",)}, "")
+    return points
+
+
+def release_warnings(meta: ReleaseMeta) -> list[str]:
+    """Warnings for a draft; a final release with an open point is an error."""
+    points = open_points(meta)
+    if meta.data.get("status", "draft") == "final":
+        if points:
+            raise FlyposeError(f"{meta.path}: status is final but {'; '.join(points)}; "
+                               "fill them in, or keep status: draft")
+        return []
+    return [f"{meta.path}: draft release: {p}" for p in points] or [f"{meta.path}: draft release"]
+
+
 # ---------------------------------------------------------------- build
 
 
@@ -181,7 +226,7 @@ def datasheet(meta: ReleaseMeta, stats: dict[str, Any], template: str) -> str:
     return Template(template).substitute(
         name=meta.name, version=meta.version, description=meta.data["description"].strip(),
         homepage=meta.data.get("homepage", "-"), status=meta.data.get("status", "draft"),
-        licence=f"{meta.data['licence']['name']} ({meta.data['licence']['id']}, {meta.data['licence']['url']})",
+        licence=_licence_line(meta),
         creators=", ".join(c["name"] + (f" ({c['affiliation']})" if c.get("affiliation") else "")
                            for c in meta.data["creators"]),
         images=stats["images"], persons=stats["persons"], dont_care=stats["dont_care"],
@@ -248,7 +293,7 @@ def croissant(meta: ReleaseMeta, files: dict[str, bytes], image_ext: set[str]) -
         "conformsTo": "http://mlcommons.org/croissant/1.0",
         "url": meta.data.get("homepage", ""),
         "version": meta.version,
-        "license": meta.data["licence"]["url"],
+        "license": meta.data["licence"]["url"] if licence_known(meta) else meta.data["licence"]["name"],
         "citeAs": meta.data["citation"].strip(),
         "creator": [{"@type": "sc:Person", "name": c["name"]} for c in meta.data["creators"]],
         "distribution": distribution,
@@ -315,6 +360,7 @@ class BuiltRelease:
     zip_path: Path
     stats: dict[str, Any]
     report: Report
+    warnings: list[str] = field(default_factory=list)
 
 
 def build_release(release_yaml: str | Path, annotations: str | Path, images_dir: str | Path | None,
@@ -322,6 +368,7 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
     """A release folder and zip from hand annotations and their images (`images_dir`, or, for a
     built set's file, the images its build manifest names)."""
     meta = load_release(release_yaml)
+    warnings = release_warnings(meta)  # a final release with an open point stops here
     dist = Path(dist)
     folder = dist / meta.folder
     zip_path = dist / f"{meta.folder}.zip"
@@ -378,11 +425,14 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
         (tmp / f"{meta.folder}.zip").rename(zip_path)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return BuiltRelease(folder=folder, zip_path=zip_path, stats=stats, report=report)
+    return BuiltRelease(folder=folder, zip_path=zip_path, stats=stats, report=report, warnings=warnings)
 
 
 def _licence_text(meta: ReleaseMeta) -> str:
     lic = meta.data["licence"]
+    if not licence_known(meta):
+        return (f"{meta.name} v{meta.version}: no licence has been published.\n{lic['name']}.\n"
+                f"See {lic.get('url') or meta.data.get('homepage', 'the dataset homepage')}.\n")
     if lic.get("text_file"):
         path = meta.path.parent / lic["text_file"]
         if not path.is_file():

@@ -145,3 +145,35 @@ def test_repo_release_metadata_is_valid():
     meta = load_release(REPO / "FlyPose-104/release.yaml")
     assert meta.name == "FlyPose-104" and meta.data["expected"] == {"images": 104, "persons": 193, "altitude_m": [5, 50]}
     assert (REPO / "FlyPose-104/CHANGELOG.md").is_file() and (REPO / "FlyPose-104/DATASHEET.template.md").is_file()
+
+
+def test_release_metadata_states_only_public_facts(fixture, tmp_path):
+    meta = yaml.safe_load((REPO / "FlyPose-104/release.yaml").read_text())
+    text = (REPO / "FlyPose-104/release.yaml").read_text().lower()
+    assert "placeholder" not in text and "cc-by" not in text
+    assert [c["name"] for c in meta["creators"]] == ["Hassaan Farooq", "Marvin Brenner", "Peter Stütz"]
+    assert "Farooq_2026_WACV" in meta["citation"] and meta["licence"]["id"] == "unknown"
+    built = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    assert any("licence is not published" in w for w in built.warnings)
+    assert "no licence has been published" in (built.folder / "LICENSE").read_text()
+    assert "Not published" in (built.folder / "DATASHEET.md").read_text()
+    croissant = json.loads((built.folder / "croissant.json").read_text())
+    assert croissant["license"].startswith("Not published") and "datePublished" not in croissant
+
+
+def test_final_release_with_open_points_is_refused_and_date_comes_from_the_yaml(fixture, tmp_path):
+    data = yaml.safe_load(fixture["release"].read_text())
+    data["status"] = "final"
+    fixture["release"].write_text(yaml.safe_dump(data))
+    with pytest.raises(FlyposeError, match="status is final but the licence is not published"):
+        build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    data["licence"] = {"id": "CC-BY-4.0", "name": "Creative Commons Attribution 4.0", "url": "https://example.org/l"}
+    data["date_published"] = "2026-03-01"
+    fixture["release"].write_text(yaml.safe_dump(data))
+    built = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    assert built.warnings == []
+    assert json.loads((built.folder / "croissant.json").read_text())["datePublished"] == "2026-03-01"
+    data["citation"] = "placeholder: the BibTeX"
+    fixture["release"].write_text(yaml.safe_dump({**data, "version": "1.0.1"}))
+    with pytest.raises(FlyposeError, match="citation is a placeholder"):
+        build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
