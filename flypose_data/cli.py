@@ -54,6 +54,8 @@ def _print_conversion(result, out: Path, report: Path, quiet: bool) -> None:
         click.echo(f"  dropped {n:>7}  {reason}")
     if led.image_problems:
         click.echo(f"  {len(led.image_problems)} image problem(s), see the report")
+    for w in led.warnings:
+        click.echo(f"  warning: {w}")
     click.echo(f"wrote {out}\nreport {report}")
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import glob
 import math
 import os
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -220,6 +221,15 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         kept_images.append(image)
         sizes.append((w, h))
     anns_out = _annotations(card, kept_images, sizes, ledger, point_box_size)
+    # A named card may meet a split without persons; for generic the classes are the user's own
+    # words, and not one object matching them means the words are wrong, not the data.
+    if (card.name == "generic" and ledger.read and not (ledger.kept or ledger.ignored)
+            and set(ledger.dropped_by_reason) == {"non_person_class"}):
+        seen = Counter(e["detail"] for e in ledger.drops)
+        raise FlyposeError(
+            f"{source}: none of the {ledger.read} objects is a person or don't-care class of card {card.name!r}; "
+            f"the classes seen: {', '.join(f'{c!r} x{k}' for c, k in seen.most_common())}. Name the person "
+            "class (--person-class for generic), or check that this is the right card")
 
     coco = coco_document(
         images_out, anns_out,
@@ -326,6 +336,10 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
 
     # Don't-care reason, first match wins: the class, the source's iscrowd, then the card's rules.
     reason = np.full(n, None, object)
+    for rule in rules:
+        if all(v is None for v in cols.fields[rule["field"]]):
+            ledger.warnings.append(f"card {card.name!r}: ignore rule on field {rule['field']!r} never applies: "
+                                   f"no object of this split has that field (check the field name in the card)")
     for rule in reversed(rules):
         # element-wise Python ==, in C: None never equals a rule's value
         hit = np.asarray(cols.fields[rule["field"]], object) == rule["equals"]

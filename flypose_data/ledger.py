@@ -87,6 +87,7 @@ class Ledger:
             "dropped_by_reason": dict(sorted(self.dropped_by_reason.items())),
             "drops": self.drops,
             "image_problems": self.image_problems,
+            "warnings": self.warnings,
         }
 
 

@@ -10,9 +10,23 @@ import math
 from typing import Any
 
 
+INT64 = (-(2 ** 63), 2 ** 63)
+
+
 def is_int(v: Any) -> bool:
     """An integer that is not a bool (JSON true/false load as bools)."""
     return type(v) is int
+
+
+def id_problem(key: str, v: Any) -> str | None:
+    """An id must be an integer that fits 64 bits (the JSON parser reads larger ones as floats)."""
+    if not is_int(v):
+        if type(v) is float and abs(v) >= 2 ** 53:
+            return f"{key}: {v:g} is beyond the integers a JSON reader keeps exactly; renumber the ids"
+        return f"{key}: expected an integer"
+    if not INT64[0] <= v < INT64[1]:
+        return f"{key}: {v} does not fit 64 bits; renumber the ids"
+    return None
 
 
 def is_number(v: Any) -> bool:
@@ -33,8 +47,9 @@ def image_problem(im: Any, require_int_size: bool = True) -> str | None:
     `require_int_size=False` accepts a missing size and float sizes (plain COCO from other tools)."""
     if type(im) is not dict:
         return "expected an object"
-    if not is_int(im.get("id")):
-        return "id: expected an integer"
+    problem = id_problem("id", im.get("id"))
+    if problem:
+        return problem
     if type(im.get("file_name")) is not str or im["file_name"] == "":
         return "file_name: expected a non-empty string"
     for key in ("width", "height"):
@@ -55,8 +70,9 @@ def annotation_problem(a: Any, require_area: bool = True) -> str | None:
     if type(a) is not dict:
         return "expected an object"
     for key in ("id", "image_id", "category_id"):
-        if not is_int(a.get(key)):
-            return f"{key}: expected an integer"
+        problem = id_problem(key, a.get(key))
+        if problem:
+            return problem
     b = a.get("bbox")
     if type(b) is not list or len(b) != 4 or not finite_numbers(b):
         return "bbox: expected [x, y, w, h], four finite numbers"

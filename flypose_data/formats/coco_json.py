@@ -13,15 +13,18 @@ from pathlib import Path
 
 from ..io import read_json
 from ..ledger import Ledger
-from ..core.records import finite_numbers
+from ..core.keypoints import KEYPOINT_NAMES
+from ..core.records import finite_numbers, id_problem
 from ..source import SourceImage, SourceLayout, SourceObject
 
 NAME = "coco_json"
 
-# Annotation keys passed on to the card's ignore rules and the output attributes.
-FLAG_KEYS = frozenset(("iscrowd", "ignore", "uncertain", "logo", "in_dense_image", "difficult",
-                       "occlusion", "truncation", "num_keypoints"))
+# Every other annotation key is passed on (card ignore rules may name any field, and the
+# `attributes` object's keys too, e.g. `{field: occluded, equals: true}`).
+ANNOTATION_STANDARD_KEYS = frozenset(("id", "image_id", "category_id", "bbox", "keypoints", "segmentation",
+                                      "area", "attributes"))
 IMAGE_STANDARD_KEYS = {"id", "file_name", "filename", "width", "height"}
+VISIBILITY = (0, 1, 2)
 
 
 def detect(path: Path) -> bool:
@@ -64,6 +67,10 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
         if not isinstance(img, dict) or "id" not in img:
             ledger.image_problem(rel, "invalid_image_record", f"images[{n}] has no id")
             continue
+        bad_id = id_problem("id", img["id"])
+        if bad_id:  # ids past 2^64 come out of the parser as floats: two would collapse into one
+            ledger.image_problem(rel, "invalid_image_record", f"images[{n}].{bad_id}")
+            continue
         file_name = img.get("file_name", img.get("filename"))
         if not isinstance(file_name, str) or not file_name:
             ledger.image_problem(rel, "invalid_image_record", f"image id {img['id']} has no file_name")
@@ -86,6 +93,10 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
             ledger.drop(rel, "invalid_annotation", source_id=f"annotations[{n}]")
             continue
         aid = ann.get("id", f"annotations[{n}]")
+        if "id" in ann and id_problem("id", aid):
+            ledger.drop(rel, "invalid_annotation", source_id=f"annotations[{n}]",
+                        detail=id_problem("id", aid))
+            continue
         if aid in seen_ids:
             ledger.drop(rel, "duplicate_annotation_id", source_id=aid,
                         detail="an earlier annotation has the same id; ids must be unique")
@@ -115,7 +126,15 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
                 ledger.drop(rel, "invalid_keypoints", source_id=aid,
                             detail="keypoints must be 51 finite numbers (17 x [x, y, v])")
                 continue
-        fields = {k: ann[k] for k in FLAG_KEYS.intersection(ann)}
+            bad_v = [(KEYPOINT_NAMES[k], v) for k, v in enumerate(kpts[2::3]) if v not in VISIBILITY]
+            if bad_v:
+                ledger.drop(rel, "invalid_keypoints", source_id=aid,
+                            detail="visibility must be 0, 1 or 2 (COCO): "
+                                   + ", ".join(f"{name} has v={v:g}" for name, v in bad_v))
+                continue
+        attrs = ann.get("attributes")
+        fields = {**(attrs if isinstance(attrs, dict) else {}),
+                  **{k: v for k, v in ann.items() if k not in ANNOTATION_STANDARD_KEYS}}
         image.objects.append(SourceObject(
             label=categories[cat], bbox=tuple(map(float, bbox)), source_id=aid,
             fields=fields, keypoints=list(map(float, kpts)) if kpts is not None else None))

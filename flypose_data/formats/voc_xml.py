@@ -69,11 +69,13 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
                 ledger.drop(rel, "negative_size", source_id=f"object[{n}]",
                             detail=f"xmax<xmin or ymax<ymin in {coords}")
                 continue
-            fields = {}
-            for key in ("difficult", "truncated"):
-                val = _text(obj, key)
-                if val is not None and val.lstrip("-").isdigit():
-                    fields["truncation" if key == "truncated" else key] = int(val)
+            fields: dict = {}
+            for child in obj:  # every simple field is passed on: card rules may name any of them
+                if child.tag in ("name", "bndbox") or len(child) or child.text is None:
+                    continue
+                val = child.text.strip()
+                key = "truncation" if child.tag == "truncated" else child.tag
+                fields[key] = int(val) if val.lstrip("-").isdigit() else val
             objects.append(SourceObject(label=label, bbox=(x0, y0, x1 - x0, y1 - y0),
                                         source_id=f"object[{n}]", fields=fields))
         # The image is found by the xml's stem; <filename> is often stale in repackaged copies.

@@ -1,0 +1,120 @@
+"""Inputs that once came out wrong or incomplete without a word (issue 10), each on its own shape."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from flypose_data.cards import card_from_dict, load_card
+from flypose_data.cli import main
+from flypose_data.convert import convert
+from flypose_data.core import PersonSet
+from flypose_data.errors import FlyposeError
+
+from .conftest import write_image
+from .test_convert_generated import coco_file
+
+
+def _card_with_rule(field: str, equals) -> object:
+    data = dict(load_card("coco_person").data)
+    data = {**data, "name": "coco_rules", "ignore_when": [{"field": field, "equals": equals}]}
+    return card_from_dict(data, source="test card")
+
+
+def test_card_rules_fire_on_any_field_and_a_rule_on_no_field_warns(tmp_path):
+    anns = [
+        {"id": 1, "image_id": 1, "category_id": 1, "bbox": [10.5, 20.25, 30.0, 60.0], "iscrowd": 0, "occluded": True},
+        {"id": 2, "image_id": 1, "category_id": 1, "bbox": [50, 20, 30, 60], "iscrowd": 0, "occluded": False},
+        {"id": 3, "image_id": 1, "category_id": 1, "bbox": [90, 20, 30, 60], "iscrowd": 0,
+         "attributes": {"occluded": True}},
+    ]
+    src = coco_file(tmp_path / "a.json", [(1, "a.jpg", 200, 100)], anns, [(1, "person")])
+    write_image(tmp_path / "a.jpg", 200, 100)
+    result = convert(_card_with_rule("occluded", True), src)
+    crowd = {a["attributes"]["source_id"]: a["iscrowd"] for a in result.coco["annotations"]}
+    assert crowd == {1: 1, 2: 0, 3: 1}
+    assert result.ledger.ignored == 2 and not result.ledger.warnings
+    typo = convert(_card_with_rule("ocluded", True), src)
+    assert any("'ocluded' never applies" in w for w in typo.ledger.warnings)
+    assert typo.report()["warnings"] == typo.ledger.warnings
+
+
+def test_generic_with_a_wrong_person_class_lists_the_classes_seen(tmp_path):
+    anns = [{"id": i, "image_id": 1, "category_id": 1 + i % 2, "bbox": [10 * i, 5, 8, 20], "iscrowd": 0}
+            for i in range(1, 6)]
+    src = coco_file(tmp_path / "g.json", [(1, "g.jpg", 100, 50)], anns, [(1, "pedestrian"), (2, "car")])
+    write_image(tmp_path / "g.jpg", 100, 50)
+    res = CliRunner().invoke(main, ["convert", "generic", "--format", "coco", "--person-class", "persn",
+                                    str(src), "-o", str(tmp_path / "out.json")])
+    assert res.exit_code == 2, res.output
+    assert "'car' x3" in res.output and "'pedestrian' x2" in res.output
+    assert not (tmp_path / "out.json").exists()
+    ok = CliRunner().invoke(main, ["convert", "generic", "--format", "coco", "--person-class", "pedestrian",
+                                   str(src), "-o", str(tmp_path / "out.json")])
+    assert ok.exit_code == 0, ok.output
+
+
+def test_visibility_outside_coco_rules_is_an_invalid_keypoints_drop(tmp_path):
+    kp_ok = [0.0] * 51
+    kp_ok[15:18] = [40, 30, 2]
+    kp_bad = list(kp_ok)
+    kp_bad[3 * 14 + 2] = 3  # right_knee (keypoint 14): v=3
+    anns = [{"id": 1, "image_id": 1, "category_id": 1, "bbox": [20, 10, 40, 80], "iscrowd": 0, "area": 3200,
+             "keypoints": kp_ok, "num_keypoints": 1},
+            {"id": 2, "image_id": 1, "category_id": 1, "bbox": [80, 10, 40, 80], "iscrowd": 0, "area": 3200,
+             "keypoints": kp_bad, "num_keypoints": 2}]
+    src = coco_file(tmp_path / "annotations/person_keypoints_val2017.json", [(1, "k.jpg", 200, 100)], anns,
+                    [(1, "person")])
+    write_image(tmp_path / "k.jpg", 200, 100)
+    result = convert(load_card("coco_keypoints"), src, images_root=tmp_path)
+    assert [a["attributes"]["source_id"] for a in result.coco["annotations"]] == [1]
+    drop = next(d for d in result.ledger.drops if d["reason"] == "invalid_keypoints")
+    assert drop["source_id"] == 2 and "right_knee has v=3" in drop["detail"]
+    assert result.ledger.balanced()
+
+
+@pytest.mark.parametrize("big", [2 ** 70, 2 ** 64])
+def test_ids_beyond_64_bits_are_refused_not_collapsed(tmp_path, big):
+    anns = [{"id": 1, "image_id": big, "category_id": 1, "bbox": [1, 1, 10, 20], "iscrowd": 0},
+            {"id": 2, "image_id": big + 1, "category_id": 1, "bbox": [1, 1, 10, 20], "iscrowd": 0}]
+    src = coco_file(tmp_path / "b.json", [(big, "a.jpg", 50, 50), (big + 1, "b.jpg", 50, 50)], anns, [(1, "person")])
+    for name in ("a.jpg", "b.jpg"):
+        write_image(tmp_path / name, 50, 50)
+    result = convert(load_card("coco_person"), src)
+    problems = [p for p in result.ledger.image_problems if p["reason"] == "invalid_image_record"]
+    assert len(problems) == 2 and "renumber the ids" in problems[0]["detail"]
+    assert not [p for p in result.ledger.image_problems if p["reason"] == "duplicate_image_id"]
+    with pytest.raises(FlyposeError, match=r"images\[0\]: id: .*renumber the ids"):
+        PersonSet.from_coco(src)
+
+
+def test_an_id_past_int64_in_a_person_set_is_one_clear_error(tmp_path):
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"images": [{"id": 2 ** 63, "file_name": "a.jpg", "width": 5, "height": 5}],
+                                "annotations": [], "categories": []}))
+    with pytest.raises(FlyposeError, match="does not fit 64 bits"):
+        PersonSet.from_coco(path)
+    res = CliRunner().invoke(main, ["stats", str(path)])
+    assert res.exit_code == 2 and "does not fit 64 bits" in res.output and "Traceback" not in res.output
+
+
+def test_voc_passes_every_object_field_to_the_card(tmp_path):
+    xml = ("<annotation><filename>v.jpg</filename><size><width>100</width><height>80</height></size>"
+           "<object><name>person</name><pose>Unspecified</pose><truncated>1</truncated><difficult>0</difficult>"
+           "<occluded>1</occluded><bndbox><xmin>10</xmin><ymin>10</ymin><xmax>30</xmax><ymax>60</ymax></bndbox>"
+           "</object></annotation>")
+    root = tmp_path / "voc"
+    (root / "Annotations").mkdir(parents=True)
+    (root / "Annotations/v.xml").write_text(xml)
+    write_image(root / "JPEGImages/v.jpg", 100, 80)
+    from flypose_data.generic import generic_card
+
+    data = dict(generic_card("voc", ["person"]).data)
+    card = card_from_dict({**data, "ignore_when": [{"field": "occluded", "equals": 1}]})
+    result = convert(card, root)
+    (a,) = result.coco["annotations"]
+    assert a["iscrowd"] == 1 and a["attributes"]["ignore_reason"] == "occluded=1"
+    assert a["attributes"]["truncation"] == 1
