@@ -90,8 +90,12 @@ def resolve_layout(card: DatasetCard, source: str | Path, split: str | None = No
         list_file = source / lay["split_list"].format(split=split)
         if list_file.is_file():
             split_list = {ln.strip() for ln in read_text(list_file).split("\n") if ln.strip()}
+    # Images that no annotation file names: background where the format's convention says so
+    # (YOLO), never when --annotations picked a subset of the files (the rest have persons).
+    default = "background" if card.data["format"] == "yolo_txt" else "skip"
+    unlabelled = "skip" if annotations else lay.get("unlabelled_images", default)
     return SourceLayout(annotation_files=files, images_root=root, image_exts=exts,
-                        split=split, split_list=split_list)
+                        split=split, split_list=split_list, unlabelled_images=unlabelled)
 
 
 def _metadata(card: DatasetCard, image: SourceImage) -> dict[str, Any]:

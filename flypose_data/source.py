@@ -69,3 +69,4 @@ class SourceLayout:
     image_exts: tuple[str, ...] = (".jpg", ".jpeg", ".png")
     split: str | None = None
     split_list: set[str] | None = None  # stems listed by an ImageSets-style split file
+    unlabelled_images: str = "skip"     # images no annotation file names: "background" or "skip"

@@ -179,10 +179,13 @@ def test_hash_images_finds_duplicates_and_leaks_by_content(tmp_path):
     r = base_recipe(tmp_path)
     vd = tmp_path / "vd"
     shutil.copy(vd / "train/images/s0003.jpg", vd / "train/images/s0003copy.jpg")
+    # with its labels: a VisDrone image without an annotation file is not part of the split
+    shutil.copy(vd / "train/annotations/s0003.txt", vd / "train/annotations/s0003copy.txt")
     out = build(write_recipe(tmp_path, r), tmp_path / "out", hash_images=True)
     manifest = json.loads(out.manifest_path.read_text())
     assert manifest["outputs"]["train"]["duplicates"] == [["visdrone/train/s0003.jpg", "visdrone/train/s0003copy.jpg"]]
     shutil.copy(vd / "train/images/s0004.jpg", vd / "val/images/s0199.jpg")
+    shutil.copy(vd / "train/annotations/s0004.txt", vd / "val/annotations/s0199.txt")
     build(write_recipe(tmp_path, r), tmp_path / "out2")  # different files: fine without hashing
     with pytest.raises(FlyposeError, match="the same bytes as 'visdrone/train/s0004.jpg'"):
         build(write_recipe(tmp_path, r), tmp_path / "out3", hash_images=True)

@@ -118,3 +118,24 @@ def test_voc_passes_every_object_field_to_the_card(tmp_path):
     (a,) = result.coco["annotations"]
     assert a["iscrowd"] == 1 and a["attributes"]["ignore_reason"] == "occluded=1"
     assert a["attributes"]["truncation"] == 1
+
+
+def test_an_annotation_glob_subset_does_not_turn_the_other_images_into_background(visdrone_split):
+    labels = sorted((visdrone_split / "annotations").glob("*.txt"))
+    full = convert(load_card("visdrone"), visdrone_split)
+    subset = convert(load_card("visdrone"), visdrone_split, annotations=f"annotations/{labels[0].name}")
+    assert len(full.coco["images"]) == len(labels)
+    assert [im["file_name"] for im in subset.coco["images"]] == [labels[0].stem + ".jpg"]
+    assert any("have no annotation file" in w for w in subset.ledger.warnings)
+    # an image with no annotation file is not part of a VisDrone split, and the report says so
+    write_image(visdrone_split / "images/unlabelled.jpg", 1920, 1080)
+    again = convert(load_card("visdrone"), visdrone_split)
+    assert "unlabelled.jpg" not in {im["file_name"] for im in again.coco["images"]}
+    assert any("1 image(s)" in w and "unlabelled.jpg" in w for w in again.ledger.warnings)
+
+
+def test_yolo_keeps_unlabelled_images_as_background_by_its_convention(manipal_split):
+    write_image(manipal_split / "Test Samples/empty_scene.png", 1280, 720)
+    result = convert(load_card("manipal_uav"), manipal_split)
+    names = {im["file_name"] for im in result.coco["images"]}
+    assert "empty_scene.png" in names and not result.ledger.warnings

@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from ..io import read_text  # noqa: F401 (the readers' text decoding)
+from ..ledger import Ledger
 from ..source import SourceImage, SourceLayout
 
 
@@ -45,8 +46,9 @@ def index_images(root: Path, exts: tuple[str, ...]) -> dict[str, str]:
 
 
 def background_images(layout: SourceLayout, index: dict[str, str], used: set[str],
-                      annotation_file: str) -> list[SourceImage]:
-    """Images under the root that no annotation file mentions: kept as background images."""
+                      annotation_file: str, ledger: Ledger) -> list[SourceImage]:
+    """Images under the root that no annotation file mentions: background images when the layout
+    says so (`unlabelled_images: background`), else left out with one warning that counts them."""
     out = []
     for key, rel in sorted(index.items()):
         if rel in used:
@@ -54,6 +56,11 @@ def background_images(layout: SourceLayout, index: dict[str, str], used: set[str
         if layout.split_list is not None and Path(key).name not in layout.split_list:
             continue
         out.append(SourceImage(file_name=rel, annotation_file=annotation_file))
+    if out and layout.unlabelled_images != "background":
+        ledger.warnings.append(
+            f"{len(out)} image(s) under {layout.images_root} have no annotation file (e.g. {out[0].file_name}) and are "
+            "not part of this split; a card with 'unlabelled_images: background' keeps them as background images")
+        return []
     return out
 
 

@@ -133,4 +133,4 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
         objects = [] if table is not None else parse_file(texts[i], rel, ledger)
         yield SourceImage(file_name=find_image(index, stem, layout, used),
                           annotation_file=rel, objects=objects, table=table)
-    yield from background_images(layout, index, used, annotation_file="")
+    yield from background_images(layout, index, used, annotation_file="", ledger=ledger)

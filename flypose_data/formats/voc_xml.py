@@ -87,4 +87,4 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
             used.add(file_name)
         yield SourceImage(file_name=file_name, annotation_file=rel, objects=objects,
                           width=width, height=height)
-    yield from background_images(layout, index, used, annotation_file="")
+    yield from background_images(layout, index, used, annotation_file="", ledger=ledger)

@@ -64,4 +64,4 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
             objects.append(SourceObject(label=label, bbox=(cx - w / 2, cy - h / 2, w, h), line=lineno))
         yield SourceImage(file_name=find_image(index, stem, layout, used),
                           annotation_file=rel, objects=objects, normalised=True)
-    yield from background_images(layout, index, used, annotation_file="")
+    yield from background_images(layout, index, used, annotation_file="", ledger=ledger)
