@@ -108,6 +108,49 @@ def _non_finite_token(raw: bytes, pos: int) -> tuple[str, int, int] | None:
     return None
 
 
+# '"annotation' covers both 'annotations' and HIT-UAV's 'annotation'; two byte counts in all
+COCO_TOP_LEVEL_KEYS = (b'"images"', b'"annotation')
+
+
+def duplicate_top_level_key(raw: bytes, keys: tuple[bytes, ...] = COCO_TOP_LEVEL_KEYS) -> str | None:
+    """A key that the top-level JSON object holds twice (a parser keeps only the last one, so
+    the first list's records would vanish in silence), or None. A byte count rules most files
+    out at C speed; only a file where a key's text occurs twice is parsed again, slowly."""
+    if all(raw.count(k) < 2 for k in keys):
+        return None
+    import json
+
+    seen: list[list[tuple[str, Any]]] = []
+
+    def hook(pairs: list[tuple[str, Any]]) -> dict:
+        seen.append(pairs)
+        return dict(pairs)
+
+    text = raw[3:] if raw.startswith(b"\xef\xbb\xbf") else raw
+    try:
+        json.loads(text, object_pairs_hook=hook)
+    except ValueError:
+        return None
+    top = [k for k, _ in seen[-1]] if seen else []  # the outermost object closes last
+    twice = [k for k in dict.fromkeys(top) if top.count(k) > 1]
+    return twice[0] if twice else None
+
+
+def read_coco_json(path: str | os.PathLike) -> Any:
+    """A COCO file parsed; a top-level key given twice is an error (the parser keeps the last)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FlyposeError(f"{path}: file not found") from None
+    data = loads_json(raw, path)
+    twice = duplicate_top_level_key(raw)
+    if twice is not None:
+        raise FlyposeError(f"{path}: the key {twice!r} appears twice at the top level; a JSON reader keeps only "
+                           "the last one, so the records of the first would be lost. Merge them into one list")
+    return data
+
+
 def read_mapping_file(path: str | os.PathLike) -> Any:
     """A .json file as JSON, anything else as YAML (YAML 1.1 reads JSON's 1e10 as a string)."""
     return read_json(path) if str(path).lower().endswith(".json") else read_yaml(path)

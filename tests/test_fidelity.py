@@ -139,3 +139,22 @@ def test_yolo_keeps_unlabelled_images_as_background_by_its_convention(manipal_sp
     result = convert(load_card("manipal_uav"), manipal_split)
     names = {im["file_name"] for im in result.coco["images"]}
     assert "empty_scene.png" in names and not result.ledger.warnings
+
+
+def test_a_top_level_key_given_twice_is_refused(tmp_path):
+    one = '{"id": 1, "image_id": 1, "category_id": 1, "bbox": [1, 1, 10, 20], "iscrowd": 0, "area": 200}'
+    text = ('{"images": [{"id": 1, "file_name": "a.jpg", "width": 50, "height": 50}], '
+            f'"annotations": [{one}, {one.replace(chr(34) + "id" + chr(34) + ": 1", chr(34) + "id" + chr(34) + ": 2", 1)}], '
+            '"categories": [{"id": 1, "name": "person"}], '
+            '"annotations": [' + one.replace('"id": 1', '"id": 3', 1) + ']}')
+    path = tmp_path / "twice.json"
+    path.write_text(text)
+    write_image(tmp_path / "a.jpg", 50, 50)
+    with pytest.raises(FlyposeError, match="'annotations' appears twice at the top level"):
+        PersonSet.from_coco(path)
+    with pytest.raises(FlyposeError, match="appears twice"):
+        convert(load_card("coco_person"), path)
+    # a key's text inside a value is not a second key
+    fine = tmp_path / "fine.json"
+    fine.write_text('{"info": {"description": "\\"annotations\\" and \\"images\\""}, "images": [], "annotations": []}')
+    assert len(PersonSet.from_coco(fine)) == 0

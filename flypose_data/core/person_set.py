@@ -19,7 +19,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from ..errors import FlyposeError
-from ..io import gc_paused, read_json, write_json
+from ..io import gc_paused, read_coco_json, write_json
 from .geometry import AREA_RULE
 from .keypoints import NUM_KEYPOINTS, PERSON_CATEGORY
 from .records import annotation_problem, image_problem
@@ -108,7 +108,7 @@ class PersonSet:
         with gc_paused():  # a bulk load: the parse and the columns make millions of objects
             if isinstance(data, (str, Path)):
                 source = str(data)
-                data = read_json(data)
+                data = read_coco_json(data)
             else:
                 source = "<dict>"
             if not isinstance(data, Mapping) or not isinstance(data.get("images"), list):

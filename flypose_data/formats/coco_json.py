@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-from ..io import read_json
+from ..io import read_coco_json
 from ..ledger import Ledger
 from ..core.keypoints import KEYPOINT_NAMES
 from ..core.records import finite_numbers, id_problem
@@ -52,7 +52,7 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
 
 def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
     rel = ann_path.name
-    data = read_json(ann_path)
+    data = read_coco_json(ann_path)
     if not isinstance(data, dict) or not isinstance(data.get("images"), list):
         ledger.image_problem(rel, "not_a_coco_file", "expected a json object with an 'images' list")
         return
