@@ -233,7 +233,8 @@ def eval_table_cmd(suite, fmt, digits):
 @click.option("--images-root", type=click.Path(path_type=Path),
               help="Folder the file_names are relative to (not needed for a built set's file).")
 @click.option("--preset", default="aerial_pose", show_default=True, help="aerial_pose, aerial_detection, or a YAML file.")
-@click.option("-n", "n", default=16, show_default=True, help="Samples (persons for pose presets, images otherwise).")
+@click.option("-n", "n", default=16, show_default=True, type=click.IntRange(min=1),
+              help="Samples (persons for pose presets, images otherwise).")
 @click.option("--seed", default=0, show_default=True)
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path), help="PNG grid to write.")
 def augment_preview_cmd(dataset, images_root, preset, n, seed, output):
@@ -317,7 +318,7 @@ def inspect_cmd(data, set_name, images_root, results, findings, name, threshold,
 @click.option("--where", multiple=True, help="Keep images whose attribute matches, e.g. source=visdrone, altitude_m>30.")
 @click.option("--sort", type=click.Choice(["id", "errors", "persons"]), default="id", show_default=True,
               help="errors: most false positives + missed persons first (needs --results).")
-@click.option("-n", "n", type=int, help="At most N images (default all; 48 with --grid).")
+@click.option("-n", "n", type=click.IntRange(min=1), help="At most N images (default all; 48 with --grid).")
 @click.option("--grid", "as_grid", is_flag=True, help="One contact sheet OUT/grid.png instead of one PNG per image.")
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path), help="Output folder.")
 def render_cmd(data, set_name, images_root, results, where, sort, n, as_grid, out_dir):

@@ -65,6 +65,8 @@ def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
 
     try:
         data = path.read_bytes()
+    except FileNotFoundError:
+        return None, f"image_not_found: {path} does not exist"
     except OSError as exc:
         return None, f"image_unreadable: {exc.strerror}"
     # libjpeg decodes a truncated file with grey fill and only a warning: check the end marker.

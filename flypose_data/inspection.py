@@ -329,10 +329,12 @@ def _predictions(dataset, results: list[dict], matching, sample_of_image: dict[i
 def launch(dataset, port: int = 5151, wait: bool = True):
     """Serve the App for `dataset` on 127.0.0.1 only; returns the session."""
     fo = import_fiftyone()
-    session = fo.launch_app(dataset, address="127.0.0.1", port=port, remote=True, auto=False)
-    if wait:
-        try:
+    session = None
+    try:
+        session = fo.launch_app(dataset, address="127.0.0.1", port=port, remote=True, auto=False)
+        if wait:
             session.wait()
-        except KeyboardInterrupt:  # Ctrl-C is how a user stops the App: not an error
+    except KeyboardInterrupt:  # Ctrl-C is how a user stops the App, whenever it comes: not an error
+        if session is not None:
             session.close()
     return session

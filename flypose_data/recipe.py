@@ -79,6 +79,7 @@ def load_recipe(path: str | Path, check_roots: bool = True) -> Recipe:
         return FlyposeError(f"{path}{f' line {line}' if line else ''}: {msg}")
 
     sources: dict[str, SourceSpec] = {}
+    missing: list[str] = []  # every missing root is listed at once, not one per run
     for i, src in enumerate(data["sources"]):
         card_ref = src["card"]
         card_path = base / card_ref
@@ -102,8 +103,9 @@ def load_recipe(path: str | Path, check_roots: bool = True) -> Recipe:
                 raise fail(["sources", i], f"source {name!r} split {split!r} has no root")
             resolved = resolve_root(root, base)
             if check_roots and not resolved.exists():
-                raise fail(["sources", i, "splits" if "root" in spec else "root"],
-                           f"source root {root!r} of {name}:{split} not found ({resolved})")
+                line = locate(["sources", i, "splits" if "root" in spec else "root"])
+                missing.append(f"{f'line {line}: ' if line else ''}source root {root!r} of {name}:{split} "
+                               f"not found ({resolved})")
             splits[split] = SplitSpec(
                 split=split, root=root, path=resolved,
                 images_root=resolve_root(spec["images_root"], base) if "images_root" in spec else None,
@@ -112,6 +114,10 @@ def load_recipe(path: str | Path, check_roots: bool = True) -> Recipe:
                                    filters=src.get("filters", {}),
                                    point_box_size=src.get("point_box_size"))
 
+    if len(missing) == 1:
+        raise FlyposeError(f"{path} {missing[0]}" if missing[0].startswith("line") else f"{path}: {missing[0]}")
+    if missing:
+        raise FlyposeError(f"{path}: {len(missing)} source roots not found:\n  " + "\n  ".join(missing))
     outputs: dict[str, OutputSpec] = {}
     for out_name, spec in data["outputs"].items():
         include = []

@@ -12,6 +12,7 @@ import numpy as np
 
 from .core.geometry import COCO_SIZE_RANGES, TINY_SIZE_RANGES, side_length
 from .core.person_set import PersonSet
+from .errors import FlyposeError
 
 
 def _bucket_table() -> tuple[tuple[str, float, float], ...]:
@@ -42,11 +43,18 @@ def compute_stats(data: PersonSet | dict | str | Path, by: str | None = None,
     key_name = by or "set"
     rows = []
     if by is not None:
-        images["group"] = [str(v) for v in persons.image_attribute(by, "?")]
+        values = persons.image_attribute(by)
+        if len(persons) and all(v is None for v in values):
+            present = sorted({k for im in persons.image_records for k in im.get("attributes", {})})
+            raise FlyposeError(f"{persons.source}: no image has the attribute {by!r}; the attributes are "
+                               f"{', '.join(present) or '(none)'}")
+        images["group"] = ["?" if v is None else str(v) for v in values]
         anns["group"] = images["group"].to_numpy()[persons.image_index] if len(anns) else []
         ann_groups = dict(tuple(anns.groupby("group", sort=False)))
         for key, group in images.groupby("group", sort=True):
-            rows.append({key_name: key, **_stats_for(group, ann_groups.get(key, anns.iloc[:0]))})
+            stats = _stats_for(group, ann_groups.get(key, anns.iloc[:0]))
+            # the group's own label wins over a stats column of the same name (--by modality)
+            rows.append({key_name: key, **{k: v for k, v in stats.items() if k != key_name}})
     if by is None or include_total:
         rows.append({key_name: "all", **_stats_for(images, anns)})
     return rows

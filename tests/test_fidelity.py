@@ -158,3 +158,38 @@ def test_a_top_level_key_given_twice_is_refused(tmp_path):
     fine = tmp_path / "fine.json"
     fine.write_text('{"info": {"description": "\\"annotations\\" and \\"images\\""}, "images": [], "annotations": []}')
     assert len(PersonSet.from_coco(fine)) == 0
+
+
+def test_messages_a_new_user_meets(tmp_path, visdrone_split):
+    from flypose_data.images import decode_check
+
+    assert decode_check(tmp_path / "nope.jpg")[1].startswith("image_not_found")
+    # stats --by: an attribute no image has is an error listing those that exist; --by modality
+    # labels its groups with the modality itself
+    coco = {"images": [{"id": 1, "file_name": "a.jpg", "width": 10, "height": 10,
+                        "attributes": {"source": "s", "modality": "thermal"}}],
+            "annotations": [], "categories": []}
+    (tmp_path / "s.json").write_text(json.dumps(coco))
+    res = CliRunner().invoke(main, ["stats", str(tmp_path / "s.json"), "--by", "altitud"])
+    assert res.exit_code == 2 and "no image has the attribute 'altitud'" in res.output and "modality, source" in res.output
+    res = CliRunner().invoke(main, ["stats", str(tmp_path / "s.json"), "--by", "modality"])
+    assert res.exit_code == 0 and res.output.splitlines()[2].startswith("thermal")
+    res = CliRunner().invoke(main, ["augment-preview", str(tmp_path / "s.json"), "-n", "-3", "-o", str(tmp_path / "g.png")])
+    assert res.exit_code == 2 and "-n" in res.output
+    # a recipe with several missing roots lists them all at once
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(
+        "name: r\nsources:\n  - card: visdrone\n    splits:\n      train: {root: nowhere/a}\n      val: {root: nowhere/b}\n"
+        "outputs:\n  train: {include: [visdrone:train]}\n  test: {role: test, include: [visdrone:val]}\n")
+    res = CliRunner().invoke(main, ["build", str(recipe), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 2 and "2 source roots not found" in res.output
+    assert "'nowhere/a'" in res.output and "'nowhere/b'" in res.output
+
+
+def test_opencv_warnings_stay_off_the_terminal(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import flypose_data, cv2; cv2.imread('/nonexistent/x.jpg'); print('done')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.stdout.strip() == "done" and "WARN" not in out.stderr
