@@ -19,3 +19,8 @@ def data_dir(name: str) -> Path:
 
 def sample_dir() -> Path:
     return _PKG / "sample"
+
+
+def sample_recipe() -> Path:
+    """recipes/sample.yaml, the recipe of the bundled sample (shipped in the wheel too)."""
+    return data_dir("recipes") / "sample.yaml"

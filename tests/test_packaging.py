@@ -23,6 +23,7 @@ def test_wheel_ships_data(tmp_path):
     for schema in (REPO / "schemas").glob("*.json"):
         assert f"flypose_data/_data/schemas/{schema.name}" in names
     assert "flypose_data/sample/visdrone/train/annotations/s0001.txt" in names
+    assert "flypose_data/_data/recipes/sample.yaml" in names  # the notebook builds it from any folder
     assert "flypose_data/sample/seadronessee/annotations/instances_train.json" in names
     sample_bytes = sum(zipfile.ZipFile(wheel).getinfo(n).file_size for n in names if "/sample/" in n)
     assert sample_bytes < 2 * 1024 * 1024
