@@ -177,3 +177,24 @@ def test_final_release_with_open_points_is_refused_and_date_comes_from_the_yaml(
     fixture["release"].write_text(yaml.safe_dump({**data, "version": "1.0.1"}))
     with pytest.raises(FlyposeError, match="citation is a placeholder"):
         build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+
+
+def test_the_readme_release_example_runs_end_to_end(tmp_path):
+    import subprocess
+    import sys
+
+    ex = tmp_path / "example"
+    subprocess.run([sys.executable, str(REPO / "scripts/make_release_example.py"), str(ex)], check=True,
+                   capture_output=True)
+    runner = CliRunner()
+    for meta, ann in (("meta", "annotations.json"), ("meta-1.0.1", "annotations-1.0.1.json")):
+        res = runner.invoke(main, ["release", "build", str(ex / meta / "release.yaml"), "--annotations", str(ex / ann),
+                                   "--images", str(ex / "images"), "-o", str(tmp_path / "dist")])
+        assert res.exit_code == 0, res.output
+    res = runner.invoke(main, ["release", "verify", str(tmp_path / "dist/FlyPose-104-example-v1.0.0.zip")])
+    assert res.exit_code == 0 and "OK" in res.output
+    res = runner.invoke(main, ["release", "diff", str(tmp_path / "dist/FlyPose-104-example-v1.0.0"),
+                               str(tmp_path / "dist/FlyPose-104-example-v1.0.1"), "--json", str(tmp_path / "d.json")])
+    assert res.exit_code == 0, res.output
+    d = json.loads((tmp_path / "d.json").read_text())
+    assert len(d["annotations_changed"]) == 1 and not d["annotations_added"] and not d["images_changed"]
