@@ -43,6 +43,7 @@ class BuildResult:
     stats_path: Path
     stats: dict[str, list[dict]]                 # output name -> stats rows by source
     summaries: dict[str, dict] = field(default_factory=dict)  # 'source:split' -> accounting summary
+    ledgers: dict[str, dict] = field(default_factory=dict)    # 'source:split' and output name -> filter ledger
     reused: list[str] = field(default_factory=list)
     converted: list[str] = field(default_factory=list)
 
@@ -121,23 +122,80 @@ def _keep_fraction(name: str, fraction: float) -> bool:
     return int.from_bytes(digest[:8], "big") / 2 ** 64 < fraction
 
 
-def apply_filters(coco: PersonSet | dict, filters: dict[str, Any]) -> tuple[PersonSet | dict, dict[str, int]]:
+@dataclass
+class FilterLedger:
+    """The accounting of a build's filters, in the shape of a conversion report: every object the
+    conversion handed over (`read`: its persons and don't-care regions) ends kept, ignored
+    (don't-care: from the source, or made so by a filter) or dropped (with its image), keyed by
+    the filter. `read == kept + ignored + dropped` always; images are counted the same way."""
+
+    read: int = 0
+    kept: int = 0
+    ignored: int = 0
+    dropped: int = 0
+    ignored_by_reason: Counter = field(default_factory=Counter)
+    dropped_by_reason: Counter = field(default_factory=Counter)
+    images_read: int = 0
+    images_kept: int = 0
+    images_dropped_by_reason: Counter = field(default_factory=Counter)
+
+    def balanced(self) -> bool:
+        return (self.read == self.kept + self.ignored + self.dropped
+                and self.images_read == self.images_kept + sum(self.images_dropped_by_reason.values()))
+
+    def add(self, other: "FilterLedger") -> None:
+        for name in ("read", "kept", "ignored", "dropped", "images_read", "images_kept"):
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+        for name in ("ignored_by_reason", "dropped_by_reason", "images_dropped_by_reason"):
+            getattr(self, name).update(getattr(other, name))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"read": self.read, "kept": self.kept, "ignored": self.ignored, "dropped": self.dropped,
+                "ignored_by_reason": dict(sorted(self.ignored_by_reason.items())),
+                "dropped_by_reason": dict(sorted(self.dropped_by_reason.items())),
+                "images_read": self.images_read, "images_kept": self.images_kept,
+                "images_dropped_by_reason": dict(sorted(self.images_dropped_by_reason.items()))}
+
+
+def apply_filters(coco: PersonSet | dict, filters: dict[str, Any],
+                  ledger: FilterLedger | None = None) -> tuple[PersonSet | dict, dict[str, int]]:
     """Source filters: modality, min_box_side (persons below become don't-care), background images.
 
     Takes and returns a PersonSet (or a COCO dict, returned as one); the input is not changed.
+    `ledger`, when given, gets the accounting of every object and image (FilterLedger).
     """
     persons = coco if isinstance(coco, PersonSet) else PersonSet.from_coco(coco)
+    led = ledger if ledger is not None else FilterLedger()
+    led.read += len(persons.annotation_records)
+    led.images_read += len(persons)
+    led.ignored_by_reason["dont_care_in_source"] += int((~persons.persons).sum())
     counts = {"images_removed_modality": 0, "persons_made_dont_care": 0, "background_images_removed": 0}
     keep = np.ones(len(persons), bool)
+
+    def drop_images(mask: np.ndarray, reason: str) -> None:
+        """Images of `mask` (not yet dropped) and their objects leave, counted under `reason`."""
+        gone = mask & keep
+        led.images_dropped_by_reason[reason] += int(gone.sum())
+        objects = gone[np.maximum(persons.image_index, 0)] & (persons.image_index >= 0)
+        led.dropped_by_reason[reason] += int(objects.sum())
+        # a dropped don't-care region is no longer counted as ignored
+        led.ignored_by_reason["dont_care_in_source"] -= int((objects & ~persons.persons & ~demoted).sum())
+        led.ignored_by_reason["min_box_side"] -= int((objects & demoted).sum())
+
+    demoted = np.zeros(len(persons.annotation_records), bool)
     modalities = filters.get("modality")
     if modalities:
-        keep = np.isin(np.asarray(persons.image_attribute("modality"), object), list(modalities))
-        counts["images_removed_modality"] = int((~keep).sum())
+        wrong = ~np.isin(np.asarray(persons.image_attribute("modality"), object), list(modalities))
+        counts["images_removed_modality"] = int(wrong.sum())
+        drop_images(wrong, "modality")
+        keep &= ~wrong
     min_side = filters.get("min_box_side")
     if min_side:
         small = persons.persons & ((persons.boxes[:, 2] < min_side) | (persons.boxes[:, 3] < min_side))
         small &= keep[persons.image_index]
         counts["persons_made_dont_care"] = int(small.sum())
+        led.ignored_by_reason["min_box_side"] += int(small.sum())
+        demoted = small
         persons = persons.with_dont_care(small, f"min_box_side<{min_side:g}")
     background = filters.get("background", "keep")
     if background != "keep":
@@ -145,9 +203,20 @@ def apply_filters(coco: PersonSet | dict, filters: dict[str, Any]) -> tuple[Pers
         has_person = np.bincount(persons.image_index[persons.persons], minlength=len(persons)) > 0
         lucky = np.fromiter((_keep_fraction(n, fraction) for n in persons.file_names), bool, len(persons))
         counts["background_images_removed"] = int((keep & ~has_person & ~lucky).sum())
+        drop_images(~has_person & ~lucky, "background")
         keep &= has_person | lucky
+    n_before = len(persons.annotation_records)
     if not keep.all():
         persons = persons.subset(keep)
+    # the totals are counted on the output, the reasons above on the way: the property test
+    # checks that both agree and that read == kept + ignored + dropped
+    led.kept += int(persons.persons.sum())
+    led.ignored += int((~persons.persons).sum())
+    led.dropped += n_before - len(persons.annotation_records)
+    led.images_kept += len(persons)
+    led.ignored_by_reason = +led.ignored_by_reason  # drop zero entries
+    led.dropped_by_reason = +led.dropped_by_reason
+    led.images_dropped_by_reason = +led.images_dropped_by_reason
     return (persons if isinstance(coco, PersonSet) else persons.to_coco()), counts
 
 
@@ -269,6 +338,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     roots: dict[tuple[str, str], Path] = {}
     summaries: dict[str, dict] = {}
     filter_counts: dict[str, dict] = {}
+    ledgers: dict[tuple[str, str], FilterLedger] = {}
     reused, fresh = [], []
     bar = _bar(sorted(uses), progress, "convert")
     with gc_paused():  # bulk load: millions of small dicts, no cycles
@@ -278,7 +348,8 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
             persons, summary, was_reused, roots[(source, split)] = _converted(spec, spec.splits[split], out_dir,
                                                                               index, strict)
             (reused if was_reused else fresh).append(f"{source}:{split}")
-            converted[(source, split)], counts = apply_filters(persons, spec.filters)
+            ledgers[(source, split)] = FilterLedger()
+            converted[(source, split)], counts = apply_filters(persons, spec.filters, ledgers[(source, split)])
             summaries[f"{source}:{split}"] = summary
             filter_counts[f"{source}:{split}"] = counts
     write_json(index_path, index, indent=True)
@@ -320,6 +391,15 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     set_files = {name: atomic_write_bytes(out_dir / f"{name}.json", data) for name, data in payloads.items()}
     if link or copy:
         _materialise(out_dir / "images", set_images, set_roots, link=link)
+    output_ledgers = {}
+    for name in payloads:
+        total = FilterLedger()
+        for ref in recipe.outputs[name].include:
+            total.add(ledgers[ref])
+        written = counts_out[name]["annotations"]
+        # a training set's repeats copy kept objects; copies are no new reads
+        output_ledgers[name] = {**total.to_dict(), "written": written,
+                                "repeat_copies": written - total.kept - total.ignored}
     manifest = {
         "recipe": recipe.name,
         "recipe_file": str(recipe.path),
@@ -333,7 +413,8 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
                                      "converted": f"converted/{src}/{split}.json",
                                      "converted_sha256": index.get(f"{src}:{split}", {}).get("sha256"),
                                      "accounting": summaries.get(f"{src}:{split}"),
-                                     "filtered": filter_counts.get(f"{src}:{split}")}
+                                     "filtered": filter_counts.get(f"{src}:{split}"),
+                                     "ledger": ledgers[(src, split)].to_dict() if (src, split) in ledgers else None}
                              for split, s in spec.splits.items()}}
             for src, spec in recipe.sources.items()},
         "outputs": {
@@ -343,6 +424,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
                    "sha256": sha256_bytes(payloads[name]),
                    "image_roots": {k: str(v) for k, v in sorted(set_roots[name].items())},
                    "duplicates": duplicates.get(name, []),
+                   "ledger": output_ledgers[name],
                    "id_map": {"columns": ["image_id", "source:split", "converted_image_id", "original_id"],
                               "rows": id_maps[name]}}
             for name in payloads},
@@ -353,6 +435,8 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     return BuildResult(out_dir=out_dir, recipe=recipe, set_files=set_files, counts=counts_out,
                        manifest_path=manifest_path, stats_path=stats_path,
                        stats={n: rows[:-1] for n, rows in stats.items()}, summaries=summaries,
+                       ledgers={**{f"{s}:{p}": led.to_dict() for (s, p), led in sorted(ledgers.items())},
+                                **output_ledgers},
                        reused=reused, converted=fresh)
 
 

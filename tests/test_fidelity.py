@@ -193,3 +193,52 @@ def test_opencv_warnings_stay_off_the_terminal(tmp_path):
     code = ("import flypose_data, cv2; cv2.imread('/nonexistent/x.jpg'); print('done')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "done" and "WARN" not in out.stderr
+
+
+# ---------------------------------------------------------------- the build's filter ledger
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=60, deadline=None)
+@given(n_images=st.integers(0, 8), per_image=st.integers(0, 6), crowd=st.floats(0, 0.5), seed=st.integers(0, 10_000),
+       modality=st.sampled_from([None, ["rgb"], ["thermal"], ["rgb", "thermal"]]),
+       min_side=st.sampled_from([None, 4, 20, 60]), background=st.sampled_from(["keep", "drop", 0.0, 0.5, 1.0]))
+def test_filter_ledger_balances(n_images, per_image, crowd, seed, modality, min_side, background):
+    import numpy as np
+
+    from flypose_data.build import FilterLedger, apply_filters
+    from flypose_data.synthetic import person_set
+
+    data = person_set(n_images, (0, per_image), seed=seed, crowd_fraction=crowd, empty_fraction=0.3)
+    rng = np.random.default_rng(seed)
+    for im in data["images"]:
+        im["attributes"]["modality"] = "thermal" if rng.random() < 0.4 else "rgb"
+    filters = {k: v for k, v in (("modality", modality), ("min_box_side", min_side), ("background", background))
+               if v is not None}
+    led = FilterLedger()
+    out, counts = apply_filters(PersonSet.from_coco(data), filters, led)
+    assert led.read == len(data["annotations"]) == led.kept + led.ignored + led.dropped
+    assert led.kept == int(out.persons.sum()) and led.ignored == int((~out.persons).sum())
+    assert sum(led.ignored_by_reason.values()) == led.ignored
+    assert sum(led.dropped_by_reason.values()) == led.dropped
+    assert led.images_read == len(data["images"]) == led.images_kept + sum(led.images_dropped_by_reason.values())
+    assert led.ignored_by_reason.get("min_box_side", 0) <= counts["persons_made_dont_care"]
+    assert led.images_dropped_by_reason.get("modality", 0) == counts["images_removed_modality"]
+    assert led.images_dropped_by_reason.get("background", 0) == counts["background_images_removed"]
+
+
+def test_the_manifest_and_the_build_print_the_filter_ledger(tmp_path):
+    from flypose_data.resources import sample_recipe
+
+    res = CliRunner().invoke(main, ["build", str(sample_recipe()), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    assert "visdrone:train" in res.output and "(min_box_side 2)" in res.output and "repeat copies" in res.output
+    manifest = json.loads((tmp_path / "out/manifest.json").read_text())
+    vd = manifest["sources"]["visdrone"]["splits"]["train"]["ledger"]
+    assert vd["read"] == vd["kept"] + vd["ignored"] + vd["dropped"] and vd["ignored_by_reason"]["min_box_side"] == 2
+    train = manifest["outputs"]["train"]["ledger"]
+    assert train["read"] == train["kept"] + train["ignored"] + train["dropped"]
+    assert train["written"] == manifest["outputs"]["train"]["annotations"]
+    assert train["written"] == train["kept"] + train["ignored"] + train["repeat_copies"]
