@@ -70,7 +70,8 @@ class DatasetCard:
         lines = [f"{d['name']}: {d['title']}  (reader: {d['format']}, modality: {d['modality']})"]
         if d.get("status") == "presumed":
             lines.append("  NOTE: the on-disk format is not publicly documented; this card presumes it.")
-        lines.append(f"  splits: {', '.join(self.splits)} (default {self.default_split})")
+        lines.append(f"  splits: {', '.join(self.splits)} (the one SOURCE's name names, e.g. ...-{self.splits[-1]}; "
+                     "else pass --split)")
         if lay.get("description"):
             lines.append("  layout:")
             lines += [f"    {ln}" for ln in lay["description"].rstrip().splitlines()]

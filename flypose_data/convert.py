@@ -5,6 +5,7 @@ from __future__ import annotations
 import glob
 import math
 import os
+import re
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,12 +56,34 @@ def _first_existing(patterns: list[str], source: Path, split: str, want_files: b
     return patterns[0].format(split=split), []
 
 
+def split_in_name(card: DatasetCard, source: str | Path) -> str | None:
+    """The split of `card` that SOURCE's last path component (a file's stem) names as a word
+    (delimited by - _ . or space, any case), or None when it names none or several."""
+    name = Path(source).stem if Path(source).suffix.lower() in (".json", ".xml", ".txt") else Path(source).name
+    hits = [sp for sp in card.splits
+            if re.search(rf"(^|[-_.\s]){re.escape(sp.lower())}($|[-_.\s])", name.lower())]
+    longest = [h for h in hits if not any(h != o and h in o for o in hits)]  # test inside test-dev
+    return longest[0] if len(longest) == 1 else None
+
+
 def resolve_layout(card: DatasetCard, source: str | Path, split: str | None = None,
                    images_root: str | Path | None = None,
                    annotations: str | None = None) -> SourceLayout:
-    """Find the annotation files and image folder of one split, as the card says they lie."""
+    """Find the annotation files and image folder of one split, as the card says they lie.
+
+    Without `split`, the split is the one SOURCE's own name names (`VisDrone2019-DET-val`,
+    `instances_val.json`), or the card's only split; a card with several splits and a SOURCE that
+    names none is an error (a default would label train images `val` in silence)."""
     source = Path(source)
-    split = split or card.default_split
+    if not source.exists():
+        raise FlyposeError(f"{source}: source not found; pass the root of one {card.name} split")
+    if split is None:
+        split = split_in_name(card, source)
+        if split is None and len(card.splits) == 1:
+            split = card.splits[0]
+        if split is None:
+            raise FlyposeError(f"{source}: which split of {card.name} is this? Its name names none of "
+                               f"{', '.join(card.splits)}: pass --split")
     if split not in card.splits:
         raise FlyposeError(f"card {card.name!r} has no split {split!r}; its splits: "
                            f"{', '.join(card.splits)} (see 'flypose-data convert {card.name} --help')")

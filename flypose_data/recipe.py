@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .convert import split_in_name
 from .cards import DatasetCard, load_card
 from .errors import FlyposeError
 from .io import yaml_line
@@ -102,6 +103,11 @@ def load_recipe(path: str | Path, check_roots: bool = True) -> Recipe:
             if root is None:
                 raise fail(["sources", i], f"source {name!r} split {split!r} has no root")
             resolved = resolve_root(root, base)
+            named = split_in_name(card, resolved)
+            if named is not None and named != split:
+                raise fail(["sources", i, "splits" if "root" in spec else "root"],
+                           f"the root of {name}:{split} is {root!r}, whose name says split {named!r}; "
+                           f"list it as {named!r}, or fix the root")
             if check_roots and not resolved.exists():
                 line = locate(["sources", i, "splits" if "root" in spec else "root"])
                 missing.append(f"{f'line {line}: ' if line else ''}source root {root!r} of {name}:{split} "

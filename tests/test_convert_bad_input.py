@@ -35,7 +35,7 @@ def test_text_quirks_are_read_correctly(tmp_path):
         "empty": b"",
         "café_图": b"1,2,10,20,1,1,0,0\n",
     })
-    result = convert(load_card("visdrone"), root)
+    result = convert(load_card("visdrone"), root, split="val")
     led = result.ledger
     assert (led.read, led.kept, led.dropped) == (6, 6, 0)
     names = {im["file_name"] for im in result.coco["images"]}
@@ -53,20 +53,20 @@ def test_malformed_lines_are_recorded_with_file_and_line(tmp_path):
         b"1,2,-5,20,1,1,0,0\n"      # 5 negative size
         b"500,500,10,10,1,1,0,0\n"  # 6 entirely outside a 100x80 image
     )})
-    result = convert(load_card("visdrone"), root)
+    result = convert(load_card("visdrone"), root, split="val")
     by_line = {d["line"]: d["reason"] for d in result.ledger.drops}
     assert by_line == {2: "malformed_line", 3: "malformed_line", 4: "malformed_line",
                        5: "negative_size", 6: "degenerate_box"}
     assert all(d["file"] == "bad.txt" for d in result.ledger.drops)
     assert result.ledger.kept == 1 and result.ledger.balanced()
     with pytest.raises(StrictModeError, match=r"bad.txt line 2: malformed_line"):
-        convert(load_card("visdrone"), root, strict=True)
+        convert(load_card("visdrone"), root, split="val", strict=True)
 
 
 def test_label_without_image_drops_its_objects(tmp_path):
     root = visdrone_root(tmp_path, {"a": b"1,2,10,20,1,1,0,0\n"})
     (root / "annotations/orphan.txt").write_text("1,2,10,20,1,1,0,0\n4,4,4,4,1,2,0,0\n")
-    result = convert(load_card("visdrone"), root)
+    result = convert(load_card("visdrone"), root, split="val")
     assert result.ledger.dropped_by_reason == {"image_not_found": 2}
     assert result.ledger.image_problems[0]["reason"] == "image_not_found"
     assert [im["file_name"] for im in result.coco["images"]] == ["a.jpg"]
@@ -92,7 +92,7 @@ def test_coco_json_defects(tmp_path):
             {"id": 8, "image_id": 4, "category_id": 1, "bbox": [1, 1, 10, 10]},
         ],
         "categories": [{"id": 1, "name": "person"}]}))
-    result = convert(load_card("coco_person"), src)
+    result = convert(load_card("coco_person"), src, split="val2017")
     reasons = {d["source_id"]: d["reason"] for d in result.ledger.drops}
     assert reasons == {1: "duplicate_annotation_id", 2: "annotation_without_image",
                        3: "unknown_category", 4: "invalid_bbox", 5: "unsafe_file_name",
@@ -120,7 +120,7 @@ def test_truncated_and_wrong_size_images_with_verify(tmp_path):
     (root / "images/cut.jpg").write_bytes(data[: len(data) // 2])
     (root / "images/junk.jpg").write_bytes(b"not an image")
     (root / "annotations/junk.txt").write_text("1,1,5,5,1,1,0,0\n")
-    result = convert(load_card("visdrone"), root, verify_images=True)
+    result = convert(load_card("visdrone"), root, split="val", verify_images=True)
     reasons = sorted(p["reason"] for p in result.ledger.image_problems)
     assert reasons == ["image_truncated", "image_unreadable"]
     assert set(result.ledger.dropped_by_reason) <= {"image_unreadable", "image_truncated"}
@@ -129,7 +129,7 @@ def test_truncated_and_wrong_size_images_with_verify(tmp_path):
     src = tmp_path / "sz.json"
     src.write_text(json.dumps({"images": [{"id": 1, "file_name": "ok.jpg", "width": 50, "height": 50}],
                                "annotations": [], "categories": [{"id": 1, "name": "person"}]}))
-    r = convert(load_card("coco_person"), src, images_root=root / "images", verify_images=True)
+    r = convert(load_card("coco_person"), src, split="val2017", images_root=root / "images", verify_images=True)
     assert r.ledger.image_problems[0]["reason"] == "image_size_mismatch"
     assert (r.coco["images"][0]["width"], r.coco["images"][0]["height"]) == (100, 80)
 
@@ -139,7 +139,7 @@ def test_symlink_out_of_root_is_refused(tmp_path):
     outside = write_image(tmp_path / "secret.jpg", 100, 80)
     (root / "images/a.jpg").unlink()
     (root / "images/a.jpg").symlink_to(outside)
-    result = convert(load_card("visdrone"), root)
+    result = convert(load_card("visdrone"), root, split="val")
     assert result.ledger.image_problems[0]["reason"] == "outside_root"
     assert result.coco["images"] == []
 
@@ -165,7 +165,7 @@ line = st.one_of(
 def test_accounting_invariant_holds(tmp_path_factory, files):
     tmp = tmp_path_factory.mktemp("prop")
     root = visdrone_root(tmp, {f"f{i}": "\n".join(lines).encode() for i, lines in enumerate(files)})
-    result = convert(load_card("visdrone"), root)
+    result = convert(load_card("visdrone"), root, split="val")
     led = result.ledger
     nonblank = sum(1 for lines in files for ln in "\n".join(lines).split("\n") if ln.strip())
     assert led.read == nonblank
@@ -187,7 +187,7 @@ def test_cli_convert_errors_are_one_line(tmp_path, visdrone_split):
     res = runner.invoke(main, ["convert", "visdrone", str(visdrone_split), "--split", "nope", "-o", "x.json"])
     assert res.exit_code == 2 and "no split 'nope'" in res.output
     root = visdrone_root(tmp_path, {"bad": b"1,2\n"})
-    res = runner.invoke(main, ["convert", "visdrone", str(root), "--strict", "-o", str(tmp_path / "o.json")])
+    res = runner.invoke(main, ["convert", "visdrone", str(root), "--split", "val", "--strict", "-o", str(tmp_path / "o.json")])
     assert res.exit_code == 1 and "bad.txt line 1: malformed_line" in res.output
     assert not (tmp_path / "o.json").exists()
 

@@ -37,7 +37,7 @@ def test_tinyperson_flags_become_crowd(tmp_path):
     coco_file(root / "annotations/tiny_set_test.json",
               [(1, "labeled_images/a.jpg", 1280, 720), (2, "labeled_images/b.jpg", 1280, 720)],
               anns, [(1, "sea_person"), (2, "earth_person")])
-    result = convert(load_card("tinyperson"), root)
+    result = convert(load_card("tinyperson"), root, split="test")
     out = {a["attributes"]["source_id"]: a for a in result.coco["annotations"]}
     assert out[1]["iscrowd"] == 0 and out[1]["bbox"] == [10.25, 20.5, 3.75, 6.5]
     assert [out[i]["iscrowd"] for i in (2, 3, 4, 5)] == [1, 1, 1, 1]
@@ -64,7 +64,7 @@ def test_heridal_voc_with_upper_case_jpg(tmp_path):
     (split / "labels/test_KRS_0005.xml").write_text(voc_xml([("tree", (1, 1, 5, 5))]))
     write_image(split / "test_MED_0004.JPG", 64, 48)  # header size differs: the xml size is used
     write_image(split / "test_KRS_0005.JPG", 64, 48)
-    result = convert(load_card("heridal"), split)
+    result = convert(load_card("heridal"), split, split="test")
     imgs = {im["file_name"]: im for im in result.coco["images"]}
     assert set(imgs) == {"test_MED_0004.JPG", "test_KRS_0005.JPG"}
     assert imgs["test_MED_0004.JPG"]["attributes"]["region"] == "MED"
@@ -88,7 +88,7 @@ def test_okutama_scales_groups_and_drops_lost(tmp_path):
         'garbage line\n')
     write_image(root / "frames/1.1.1/0.jpg", 1280, 720)
     write_image(root / "frames/1.1.1/1.jpg", 1280, 720)
-    result = convert(load_card("okutama_action"), root)
+    result = convert(load_card("okutama_action"), root, split="train")
     led = result.ledger
     assert (led.read, led.kept, led.dropped) == (5, 3, 2)
     assert led.dropped_by_reason == {"lost_track": 1, "malformed_line": 1}
@@ -135,7 +135,7 @@ def test_coco_family_cards(tmp_path, card_name, ann_rel, img_dir):
             a["keypoints"] = kpts
     coco_file(root / ann_rel, [(3, "f.jpg", 100, 100)], anns, [(1, "person"), (2, "car")])
     write_image(root / img_dir / "f.jpg", 100, 100)
-    result = convert(load_card(card_name), root)
+    result = convert(load_card(card_name), root, split=load_card(card_name).default_split)
     assert [a["iscrowd"] for a in result.coco["annotations"]] == [0, 1]
     assert result.ledger.dropped_by_reason == {"non_person_class": 1}
     assert result.layout.images_root == root / img_dir

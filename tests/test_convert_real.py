@@ -77,7 +77,7 @@ def test_visdrone_zero_height_person_is_dropped_with_line(tmp_path):
     # a real zero-height line from train (a car) turned into a pedestrian row
     (root / "annotations/a.txt").write_text("611,158,4,0,1,1,0,0\n10,10,5,8,1,1,0,0\n")
     write_image(root / "images/a.jpg", 100, 100)
-    result = convert(load_card("visdrone"), root)
+    result = convert(load_card("visdrone"), root, split="val")
     assert result.ledger.dropped_by_reason == {"degenerate_box": 1}
     assert result.ledger.drops[0]["line"] == 1 and result.ledger.drops[0]["file"] == "a.txt"
     assert result.ledger.kept == 1
@@ -119,8 +119,8 @@ def test_hit_uav_json_real(hit_uav_json, tmp_path):
 
 
 def test_hit_uav_xml_matches_json(hit_uav_json, hit_uav_xml):
-    from_json = convert(load_card("hit_uav"), hit_uav_json).coco
-    from_xml = convert(load_card("hit_uav_xml"), hit_uav_xml).coco
+    from_json = convert(load_card("hit_uav"), hit_uav_json, split="val").coco
+    from_xml = convert(load_card("hit_uav_xml"), hit_uav_xml, split="val").coco
 
     def boxes(coco):
         names = {im["id"]: im["file_name"] for im in coco["images"]}
@@ -150,7 +150,7 @@ def test_manipal_real(manipal_split):
 def test_coco_keypoints_real(tmp_path):
     src = DATA / "coco_keypoints/test_coco.json"
     raw = json.loads(src.read_text())
-    result = convert(load_card("coco_keypoints"), src)
+    result = convert(load_card("coco_keypoints"), src, split="val2017")
     out = {a["attributes"]["source_id"]: a for a in result.coco["annotations"]}
     for a in raw["annotations"]:
         assert out[a["id"]]["keypoints"] == a["keypoints"]

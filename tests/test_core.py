@@ -131,13 +131,13 @@ def test_real_boxes_inside_the_image_are_not_clipped(manipal_split, hit_uav_xml)
     unmarked, the COCO ones bit-identical to the file."""
     src = DATA / "coco_keypoints/test_coco.json"
     raw = {a["id"]: a["bbox"] for a in json.loads(src.read_text())["annotations"]}
-    coco = convert(load_card("coco_keypoints"), src).coco
+    coco = convert(load_card("coco_keypoints"), src, split="val2017").coco
     assert coco["annotations"]
     for a in coco["annotations"]:
         assert "clipped" not in a["attributes"]
         assert a["bbox"] == raw[a["attributes"]["source_id"]]
     for card, root in (("manipal_uav", manipal_split), ("hit_uav_xml", hit_uav_xml)):
-        res = convert(load_card(card), root).coco
+        res = convert(load_card(card), root, split=load_card(card).default_split).coco
         sizes = {im["id"]: (im["width"], im["height"]) for im in res["images"]}
         for a in res["annotations"]:
             x, y, w, h = a["bbox"]

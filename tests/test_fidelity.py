@@ -33,11 +33,11 @@ def test_card_rules_fire_on_any_field_and_a_rule_on_no_field_warns(tmp_path):
     ]
     src = coco_file(tmp_path / "a.json", [(1, "a.jpg", 200, 100)], anns, [(1, "person")])
     write_image(tmp_path / "a.jpg", 200, 100)
-    result = convert(_card_with_rule("occluded", True), src)
+    result = convert(_card_with_rule("occluded", True), src, split="val2017")
     crowd = {a["attributes"]["source_id"]: a["iscrowd"] for a in result.coco["annotations"]}
     assert crowd == {1: 1, 2: 0, 3: 1}
     assert result.ledger.ignored == 2 and not result.ledger.warnings
-    typo = convert(_card_with_rule("ocluded", True), src)
+    typo = convert(_card_with_rule("ocluded", True), src, split="val2017")
     assert any("'ocluded' never applies" in w for w in typo.ledger.warnings)
     assert typo.report()["warnings"] == typo.ledger.warnings
 
@@ -83,7 +83,7 @@ def test_ids_beyond_64_bits_are_refused_not_collapsed(tmp_path, big):
     src = coco_file(tmp_path / "b.json", [(big, "a.jpg", 50, 50), (big + 1, "b.jpg", 50, 50)], anns, [(1, "person")])
     for name in ("a.jpg", "b.jpg"):
         write_image(tmp_path / name, 50, 50)
-    result = convert(load_card("coco_person"), src)
+    result = convert(load_card("coco_person"), src, split="val2017")
     problems = [p for p in result.ledger.image_problems if p["reason"] == "invalid_image_record"]
     assert len(problems) == 2 and "renumber the ids" in problems[0]["detail"]
     assert not [p for p in result.ledger.image_problems if p["reason"] == "duplicate_image_id"]
@@ -153,7 +153,7 @@ def test_a_top_level_key_given_twice_is_refused(tmp_path):
     with pytest.raises(FlyposeError, match="'annotations' appears twice at the top level"):
         PersonSet.from_coco(path)
     with pytest.raises(FlyposeError, match="appears twice"):
-        convert(load_card("coco_person"), path)
+        convert(load_card("coco_person"), path, split="val2017")
     # a key's text inside a value is not a second key
     fine = tmp_path / "fine.json"
     fine.write_text('{"info": {"description": "\\"annotations\\" and \\"images\\""}, "images": [], "annotations": []}')
@@ -242,3 +242,24 @@ def test_the_manifest_and_the_build_print_the_filter_ledger(tmp_path):
     assert train["read"] == train["kept"] + train["ignored"] + train["dropped"]
     assert train["written"] == manifest["outputs"]["train"]["annotations"]
     assert train["written"] == train["kept"] + train["ignored"] + train["repeat_copies"]
+
+
+def test_the_split_comes_from_the_source_name_or_is_required(tmp_path, visdrone_split, hit_uav_json):
+    from flypose_data.convert import split_in_name
+
+    vd = load_card("visdrone")
+    assert split_in_name(vd, "data/VisDrone2019-DET-val") == "val"
+    assert split_in_name(vd, "data/VisDrone2019-DET-test-dev") == "test-dev"   # not 'test'
+    assert split_in_name(load_card("seadronessee"), "ann/instances_train.json") == "train"
+    assert split_in_name(load_card("dronergbt"), "DroneRGBT/Test") == "Test"
+    assert split_in_name(vd, "data/visdrone") is None
+    assert convert(vd, visdrone_split).layout.split == "val"
+    res = CliRunner().invoke(main, ["convert", "hit_uav", str(hit_uav_json), "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 2 and "which split of hit_uav is this?" in res.output and "--split" in res.output
+    # in a recipe, a root whose name says another split than the one it is listed as
+    assert visdrone_split.name == "VisDrone2019-DET-val"
+    recipe = visdrone_split.parent / "r.yaml"
+    recipe.write_text("name: r\nsources:\n  - card: visdrone\n    splits:\n      train: {root: VisDrone2019-DET-val}\n"
+                      "outputs:\n  train: {include: [visdrone:train]}\n")
+    res = CliRunner().invoke(main, ["build", str(recipe), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 2 and "whose name says split 'val'" in res.output
