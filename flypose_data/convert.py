@@ -173,7 +173,7 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         raise FlyposeError(
             f"{card.name} has point labels, not boxes: converting it invents box sizes. Pass an "
             "explicit --point-box-size PX (e.g. 10) to make PX x PX pseudo boxes centred on each point")
-    ledger = Ledger(strict=strict)
+    ledger = Ledger(strict=strict, source=str(source))
     reader = get_reader(card.format)
     options = dict(card.reader_options)
 

@@ -18,6 +18,7 @@ class Ledger:
     """Counts objects into exactly one bucket and keeps one entry per drop and per image problem."""
 
     strict: bool = False
+    source: str | None = None  # the SOURCE as the user gave it: --strict errors start with it
     read: int = 0
     kept: int = 0
     ignored: int = 0
@@ -50,7 +51,7 @@ class Ledger:
             entry["detail"] = detail
         self.drops.append(entry)
         if self.strict and reason not in EXPECTED_DROP_REASONS:
-            raise StrictModeError(_describe(entry) + " (--strict stops at the first problem)")
+            raise StrictModeError(self._where() + _describe(entry) + " (--strict stops at the first problem)")
 
     def drop_many(self, reason: str, entries: list[dict[str, Any]]) -> None:
         """Record many drops of one reason at once; entries hold file and line/source_id (and detail)."""
@@ -64,7 +65,7 @@ class Ledger:
             e["reason"] = reason
         self.drops.extend(entries)
         if self.strict and reason not in EXPECTED_DROP_REASONS:
-            raise StrictModeError(_describe(entries[0]) + " (--strict stops at the first problem)")
+            raise StrictModeError(self._where() + _describe(entries[0]) + " (--strict stops at the first problem)")
 
     def image_problem(self, file: str, reason: str, detail: str | None = None) -> None:
         """A problem with an image rather than an object (missing, unreadable, size mismatch...)."""
@@ -73,7 +74,10 @@ class Ledger:
             entry["detail"] = detail
         self.image_problems.append(entry)
         if self.strict:
-            raise StrictModeError(_describe(entry) + " (--strict stops at the first problem)")
+            raise StrictModeError(self._where() + _describe(entry) + " (--strict stops at the first problem)")
+
+    def _where(self) -> str:
+        return f"{self.source}: " if self.source else ""
 
     def balanced(self) -> bool:
         return self.read == self.kept + self.ignored + self.dropped

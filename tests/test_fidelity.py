@@ -263,3 +263,10 @@ def test_the_split_comes_from_the_source_name_or_is_required(tmp_path, visdrone_
                       "outputs:\n  train: {include: [visdrone:train]}\n")
     res = CliRunner().invoke(main, ["build", str(recipe), "-o", str(tmp_path / "out")])
     assert res.exit_code == 2 and "whose name says split 'val'" in res.output
+
+
+def test_strict_errors_name_the_source_as_given(tmp_path, visdrone_split):
+    (visdrone_split / "annotations" / "0000001_02999_d_0000005.txt").write_text("1,2\n")
+    res = CliRunner().invoke(main, ["convert", "visdrone", str(visdrone_split), "--strict", "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 1
+    assert f"{visdrone_split}: 0000001_02999_d_0000005.txt line 1: malformed_line" in res.output
