@@ -72,13 +72,16 @@ def write_json(path: str | os.PathLike, obj: Any, indent: bool = False) -> Path:
     return atomic_write_bytes(path, dumps_json(obj, indent=indent))
 
 
-def read_json(path: str | os.PathLike) -> Any:
-    path = Path(path)
+def read_bytes(path: str | os.PathLike) -> bytes:
+    """A file's bytes; a missing file is one line naming it."""
     try:
-        raw = path.read_bytes()
+        return Path(path).read_bytes()
     except FileNotFoundError:
         raise FlyposeError(f"{path}: file not found") from None
-    return loads_json(raw, path)
+
+
+def read_json(path: str | os.PathLike) -> Any:
+    return loads_json(read_bytes(path), path)
 
 
 def loads_json(raw: bytes, source: str | os.PathLike) -> Any:
@@ -138,11 +141,7 @@ def duplicate_top_level_key(raw: bytes, keys: tuple[bytes, ...] = COCO_TOP_LEVEL
 
 def read_coco_json(path: str | os.PathLike) -> Any:
     """A COCO file parsed; a top-level key given twice is an error (the parser keeps the last)."""
-    path = Path(path)
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise FlyposeError(f"{path}: file not found") from None
+    raw = read_bytes(path)
     data = loads_json(raw, path)
     twice = duplicate_top_level_key(raw)
     if twice is not None:
