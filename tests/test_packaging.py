@@ -13,7 +13,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_wheel_ships_data(tmp_path):
-    pytest.importorskip("hatchling")
+    import hatchling  # noqa: F401  (a test dependency: a missing one fails, never skips)
     subprocess.run([sys.executable, "-m", "pip", "wheel", str(REPO), "--no-deps", "--no-build-isolation",
                     "-q", "-w", str(tmp_path)], check=True, capture_output=True)
     wheel = next(tmp_path.glob("flypose_data-*.whl"))

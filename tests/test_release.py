@@ -46,7 +46,7 @@ def test_build_verify_and_reproducible_zip(fixture, tmp_path):
 
 
 def test_croissant_loads_offline_with_mlcroissant(fixture, tmp_path):
-    mlc = pytest.importorskip("mlcroissant")
+    import mlcroissant as mlc  # a test dependency: a missing one fails, never skips
     built = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
     ds = mlc.Dataset(jsonld=str(built.folder / "croissant.json"))
     images = list(ds.records("images"))
