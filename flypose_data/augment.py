@@ -27,9 +27,9 @@ import numpy as np
 from albumentations.augmentations.geometric import functional as fgeometric
 from albumentations.core.transforms_interface import DualTransform, ImageOnlyTransform
 
-from .errors import FlyposeError
 from .core.geometry import keypoints_to_box, num_keypoints
 from .core.keypoints import NUM_KEYPOINTS, flip_permutation
+from .errors import FlyposeError
 
 VISIBILITY_FIELD = "keypoint_visibility"
 BBOX_ID_FIELD = "bbox_ids"

@@ -43,12 +43,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .core.geometry import COCO_SIZE_RANGES, TINY_RANGE, TINY_SIZE_RANGES, area_ranges
+from .core.keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
+from .core.person_set import PersonSet
+from .core.records import finite_numbers
 from .errors import FlyposeError
 from .io import gc_paused, read_json, read_mapping_file
-from .core.geometry import COCO_SIZE_RANGES, TINY_RANGE, TINY_SIZE_RANGES, area_ranges
-from .core.person_set import PersonSet
-from .core.keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
-from .core.records import finite_numbers
 
 # pycocotools' area ranges, and TinyPerson's absolute sizes as areas, from core.geometry's table.
 COCO_AREA_RANGES: dict[str, tuple[float, float]] = {"all": (0.0, 1e10), **area_ranges(COCO_SIZE_RANGES)}

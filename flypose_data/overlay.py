@@ -24,8 +24,21 @@ from .core.person_set import PersonSet
 from .errors import FlyposeError
 from .images import safe_relative
 from .io import read_json
-from .render import (DONT_CARE, FALSE_POSITIVE, IGNORED, MISSED, PERSON, PREDICTION, as_bgr, draw_box,
-                     draw_ring, draw_skeleton, fit_tile, grid, write_png)
+from .render import (
+    DONT_CARE,
+    FALSE_POSITIVE,
+    IGNORED,
+    MISSED,
+    PERSON,
+    PREDICTION,
+    as_bgr,
+    draw_box,
+    draw_ring,
+    draw_skeleton,
+    fit_tile,
+    grid,
+    write_png,
+)
 
 INSET_SIDE = 16.0          # px: boxes smaller than this get a zoomed crop in the strip below
 INSET_TILE = 96            # px: side of one zoomed crop

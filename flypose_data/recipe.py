@@ -6,8 +6,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .convert import split_in_name
 from .cards import DatasetCard, load_card
+from .convert import split_in_name
 from .errors import FlyposeError
 from .io import yaml_line
 from .resources import sample_dir

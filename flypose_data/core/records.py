@@ -9,7 +9,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-
 INT64 = (-(2 ** 63), 2 ** 63)
 
 

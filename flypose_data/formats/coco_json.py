@@ -11,10 +11,10 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-from ..io import read_coco_json, read_json
-from ..ledger import Ledger
 from ..core.keypoints import KEYPOINT_NAMES
 from ..core.records import finite_numbers, id_problem
+from ..io import read_coco_json, read_json
+from ..ledger import Ledger
 from ..source import SourceImage, SourceLayout, SourceObject
 
 NAME = "coco_json"
