@@ -103,7 +103,9 @@ def card_names() -> list[str]:
 def card_from_dict(data: dict[str, Any], source: str = "<card>") -> DatasetCard:
     check("dataset-card", data, source)
     text = yaml.safe_dump(data, sort_keys=True).encode()
-    return DatasetCard(data=data, sha256=sha256_bytes(text))
+    card = DatasetCard(data=data, sha256=sha256_bytes(text))
+    _check_pattern(card, source)
+    return card
 
 
 def load_card(name_or_path: str | Path) -> DatasetCard:
@@ -119,4 +121,15 @@ def load_card(name_or_path: str | Path) -> DatasetCard:
     card = DatasetCard(data=data, sha256=sha256_bytes(path.read_bytes()), path=path)
     if card.default_split not in card.splits:
         raise FlyposeError(f"{path}: default_split {card.default_split!r} is not in splits")
+    _check_pattern(card, path)
     return card
+
+
+def _check_pattern(card: DatasetCard, source: Any) -> None:
+    """A filename_pattern that is not a regular expression is one line naming the card."""
+    try:
+        card.filename_regex
+    except re.error as exc:
+        raise FlyposeError(f"{source}: metadata.filename_pattern "
+                           f"{card.data['metadata']['filename_pattern']!r} is not a valid regular expression "
+                           f"({exc})") from None

@@ -112,7 +112,7 @@ def resolve_layout(card: DatasetCard, source: str | Path, split: str | None = No
     if lay.get("split_list") and source.is_dir():
         list_file = source / lay["split_list"].format(split=split)
         if list_file.is_file():
-            split_list = {ln.strip() for ln in read_text(list_file).split("\n") if ln.strip()}
+            split_list = {ln.strip() for ln in read_text(list_file, lenient=False).split("\n") if ln.strip()}
     # Images that no annotation file names: background where the format's convention says so
     # (YOLO), never when --annotations picked a subset of the files (the rest have persons).
     default = "background" if card.data["format"] == "yolo_txt" else "skip"

@@ -155,18 +155,61 @@ def read_mapping_file(path: str | os.PathLike) -> Any:
     return read_json(path) if str(path).lower().endswith(".json") else read_yaml(path)
 
 
+YAML_MAX_DEPTH = 64           # nesting no recipe, card or suite needs
+YAML_MAX_NODES = 100_000      # nodes after expanding aliases: a 9x9 alias bomb is 9^9
+
+
+class _LimitedLoader(yaml.SafeLoader):
+    """SafeLoader that refuses documents nested deeper than YAML_MAX_DEPTH or whose aliases
+    expand beyond YAML_MAX_NODES nodes, before anything is built from them (an alias bomb
+    costs nothing to parse and everything to walk)."""
+
+    def compose_document(self):
+        node = super().compose_document()
+        _check_node_budget(node, self.name)
+        return node
+
+
+def _check_node_budget(root: yaml.Node | None, source: str) -> None:
+    sizes: dict[int, int] = {}  # id(node) -> expanded node count (an alias counts in full each time)
+
+    def size(node: yaml.Node, depth: int) -> int:
+        if depth > YAML_MAX_DEPTH:
+            raise FlyposeError(f"{source} line {node.start_mark.line + 1}: nested deeper than {YAML_MAX_DEPTH} levels; "
+                               "refused")
+        if id(node) in sizes:
+            return sizes[id(node)]
+        n = 1
+        if isinstance(node, yaml.SequenceNode):
+            n += sum(size(child, depth + 1) for child in node.value)
+        elif isinstance(node, yaml.MappingNode):
+            n += sum(size(k, depth + 1) + size(v, depth + 1) for k, v in node.value)
+        if n > YAML_MAX_NODES:
+            raise FlyposeError(f"{source} line {node.start_mark.line + 1}: aliases expand to more than "
+                               f"{YAML_MAX_NODES:,} nodes (an alias bomb?); refused")
+        sizes[id(node)] = n
+        return n
+
+    if root is not None:
+        size(root, 0)
+
+
 def read_yaml(path: str | os.PathLike) -> Any:
+    """A YAML file (safe_load), read as text by read_text, with depth and alias limits."""
     path = Path(path)
+    text = read_text(path, lenient=False)
+    loader = _LimitedLoader(text)
+    loader.name = str(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise FlyposeError(f"{path}: file not found") from None
-    try:
-        return yaml.safe_load(text)
+        return loader.get_single_data()
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark is not None else ""
         raise FlyposeError(f"{path}{where}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    except RecursionError:
+        raise FlyposeError(f"{path}: nested too deeply to read; refused") from None
+    finally:
+        loader.dispose()
 
 
 def sha256_bytes(data: bytes) -> str:
@@ -184,8 +227,8 @@ def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
 def yaml_line(path: str | os.PathLike, keys: list) -> int | None:
     """1-based line of the YAML node at `keys` (mapping keys / sequence indices), or its parent."""
     try:
-        node = yaml.compose(Path(path).read_text(encoding="utf-8-sig"))
-    except (yaml.YAMLError, OSError):
+        node = yaml.compose(read_text(path, lenient=False), Loader=_LimitedLoader)
+    except (yaml.YAMLError, OSError, FlyposeError, RecursionError):
         return None
     line = node.start_mark.line + 1 if node is not None else None
     for key in keys:
@@ -202,9 +245,22 @@ def yaml_line(path: str | os.PathLike, keys: list) -> int | None:
     return line
 
 
-def read_text(path: str | os.PathLike) -> str:
-    """UTF-8 with or without BOM; CRLF and lone CR become LF."""
-    text = Path(path).read_bytes().decode("utf-8-sig", errors="replace")
+def read_text(path: str | os.PathLike, lenient: bool = True) -> str:
+    """The one text reader: UTF-8 with or without BOM; CRLF and lone CR become LF.
+
+    `lenient=False` (recipes, cards, suites, CSV, SHA256SUMS, lists): bytes that are not UTF-8 are
+    an error naming the line and byte offset. `lenient=True` (annotation lines, whose readers
+    record a line they cannot parse): such bytes become U+FFFD.
+    """
+    raw = read_bytes(path)
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        if not lenient:
+            line = raw.count(b"\n", 0, exc.start) + 1
+            raise FlyposeError(f"{path} line {line}: byte 0x{raw[exc.start]:02x} at offset {exc.start} is not UTF-8; "
+                               "save the file as UTF-8") from None
+        text = raw.decode("utf-8-sig", errors="replace")
     if "\r" in text:
         text = text.replace("\r\n", "\n").replace("\r", "\n")
     return text

@@ -33,6 +33,7 @@ from .io import (
     atomic_write_bytes,
     dumps_json,
     read_json,
+    read_text,
     sha256_bytes,
     sha256_file,
 )
@@ -84,7 +85,7 @@ def load_release(path: str | Path) -> ReleaseMeta:
         csv_path = path.parent / data["images_file"]
         if not csv_path.is_file():
             raise FlyposeError(f"{path}: images_file {data['images_file']!r} not found ({csv_path})")
-        with open(csv_path, newline="", encoding="utf-8-sig") as fh:
+        with io.StringIO(read_text(csv_path, lenient=False), newline="") as fh:
             reader = csv.DictReader(fh)
             missing = [c for c in ("file_name", *ATTRIBUTE_FIELDS) if c not in (reader.fieldnames or [])]
             if missing:
@@ -402,7 +403,7 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
                                f"fall outside the expected {lo:g}-{hi:g} m")
 
     template_path = meta.path.parent / "DATASHEET.template.md"
-    template = template_path.read_text(encoding="utf-8") if template_path.is_file() else "# $name v$version\n"
+    template = read_text(template_path, lenient=False) if template_path.is_file() else "# $name v$version\n"
     dist.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{meta.folder}.", dir=dist))
     try:
@@ -437,7 +438,7 @@ def _licence_text(meta: ReleaseMeta) -> str:
         path = meta.path.parent / lic["text_file"]
         if not path.is_file():
             raise FlyposeError(f"{meta.path}: licence text_file {lic['text_file']!r} not found")
-        return path.read_text(encoding="utf-8")
+        return read_text(path, lenient=False)
     return f"{meta.name} v{meta.version} is released under {lic['name']} ({lic['id']}).\nFull text: {lic['url']}\n"
 
 
@@ -490,7 +491,7 @@ def _read_sums(folder: Path, problems: list[str]) -> dict[str, str]:
     if not sums.is_file():
         problems.append("SHA256SUMS is missing")
         return listed
-    for n, line in enumerate(sums.read_text().splitlines(), start=1):
+    for n, line in enumerate(read_text(sums, lenient=False).splitlines(), start=1):
         digest, _, name = line.partition("  ")
         if safe_relative(name) != name:
             problems.append(f"SHA256SUMS line {n}: unsafe path {name!r}")

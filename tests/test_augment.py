@@ -6,9 +6,21 @@ import albumentations as A
 import numpy as np
 import pytest
 
-from flypose_data.augment import (AerialDownscale, AerialRotate, HorizontalFlipKeypoints, ThermalLook,
-                                  TopDownAffine, aerial_detection, aerial_pose, apply_to_annotations,
-                                  bbox_params, invert_points, keypoint_params, load_preset, top_down_matrix)
+from flypose_data.augment import (
+    AerialDownscale,
+    AerialRotate,
+    HorizontalFlipKeypoints,
+    ThermalLook,
+    TopDownAffine,
+    aerial_detection,
+    aerial_pose,
+    apply_to_annotations,
+    bbox_params,
+    invert_points,
+    keypoint_params,
+    load_preset,
+    top_down_matrix,
+)
 from flypose_data.errors import FlyposeError
 from flypose_data.keypoints import FLIP_PAIRS, KEYPOINT_NAMES, flip_permutation
 

@@ -12,7 +12,12 @@ from click.testing import CliRunner
 
 from flypose_data.cli import main
 from flypose_data.errors import FlyposeError
-from flypose_data.release import build_release, diff_releases, load_release, verify_release
+from flypose_data.release import (
+    build_release,
+    diff_releases,
+    load_release,
+    verify_release,
+)
 
 from .release_fixture import REPO, make_fixture
 

@@ -1,0 +1,73 @@
+"""Hostile text inputs (issue 16, first classes): bytes that are not UTF-8, YAML alias bombs and
+deep nesting, a card pattern that is not a regex. Each is one line naming the file, exit 2."""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from flypose_data.cli import main
+from flypose_data.errors import FlyposeError
+from flypose_data.io import read_text, read_yaml
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_non_utf8_text_names_line_and_offset(tmp_path):
+    p = tmp_path / "r.yaml"
+    p.write_bytes("name: caf\u00e9\n".encode("utf-8") + b"description: \xff\xfe\n")
+    with pytest.raises(FlyposeError, match=r"r\.yaml line 2: byte 0xff at offset \d+ is not UTF-8"):
+        read_yaml(p)
+    res = CliRunner().invoke(main, ["build", str(p), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 2 and "is not UTF-8" in res.output and len(res.output.strip().splitlines()) == 1
+    # annotation lines stay lenient: their readers record the line they cannot parse
+    assert "\ufffd" in read_text(p)
+
+
+def test_non_utf8_release_csv_is_one_line(tmp_path):
+    from flypose_data.release import load_release
+
+    meta = tmp_path / "meta"
+    shutil.copytree(REPO / "FlyPose-104", meta)
+    (meta / "images.csv").write_bytes(b"file_name,collection,background,viewpoint,altitude_m\n\xe9.jpg,a,b,oblique,5\n")
+    with pytest.raises(FlyposeError, match=r"images\.csv line 2: byte 0xe9"):
+        load_release(meta / "release.yaml")
+
+
+def test_alias_bomb_and_deep_nesting_are_refused_fast(tmp_path):
+    bomb = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
+    for i in range(1, 9):
+        bomb.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]")
+    p = tmp_path / "bomb.yaml"
+    p.write_text("name: bomb\ndescription:\n" + "\n".join("  " + ln for ln in bomb) + "\n")
+    t = time.perf_counter()
+    with pytest.raises(FlyposeError, match="alias bomb"):
+        read_yaml(p)
+    deep = tmp_path / "deep.yaml"
+    deep.write_text("x: " + "[" * 20_000 + "]" * 20_000 + "\n")
+    with pytest.raises(FlyposeError, match="nested"):
+        read_yaml(deep)
+    elapsed = time.perf_counter() - t
+    print(f"refused both in {elapsed:.2f} s")  # a figure, not an assertion (shared machines)
+    res = CliRunner().invoke(main, ["build", str(p), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 2 and "alias bomb" in res.output
+    # small anchors, as a recipe may use for shared filters, still work
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("f: &f {min_box_side: 4}\na: *f\nb: *f\n")
+    assert read_yaml(ok)["b"] == {"min_box_side": 4}
+
+
+def test_card_pattern_that_is_not_a_regex(tmp_path):
+    import yaml
+
+    data = yaml.safe_load((REPO / "converters/manipal_uav.yaml").read_text())
+    data.setdefault("metadata", {})["filename_pattern"] = "(?P<altitude_m>[0-9+"
+    card = tmp_path / "bad_card.yaml"
+    card.write_text(yaml.safe_dump(data))
+    res = CliRunner().invoke(main, ["convert", str(card), str(tmp_path), "--split", "test", "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 2 and "bad_card.yaml" in res.output and "not a valid regular expression" in res.output
+    assert len(res.output.strip().splitlines()) == 1
