@@ -169,6 +169,22 @@ class _LimitedLoader(yaml.SafeLoader):
         _check_node_budget(node, self.name)
         return node
 
+    def construct_mapping(self, node, deep=False):
+        """A key given twice in one mapping is an error (YAML keeps the last in silence)."""
+        seen: dict = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":
+                continue
+            key = self.construct_object(key_node, deep=True)
+            try:
+                first = seen.setdefault(key, key_node)
+            except TypeError:
+                continue  # an unhashable key: the base class says so
+            if first is not key_node:
+                raise FlyposeError(f"{self.name} line {key_node.start_mark.line + 1}: the key {key!r} is given twice "
+                                   f"(first on line {first.start_mark.line + 1}); YAML would keep only the last")
+        return super().construct_mapping(node, deep=deep)
+
 
 def _check_node_budget(root: yaml.Node | None, source: str) -> None:
     sizes: dict[int, int] = {}  # id(node) -> expanded node count (an alias counts in full each time)

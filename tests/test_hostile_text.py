@@ -71,3 +71,20 @@ def test_card_pattern_that_is_not_a_regex(tmp_path):
     res = CliRunner().invoke(main, ["convert", str(card), str(tmp_path), "--split", "test", "-o", str(tmp_path / "o.json")])
     assert res.exit_code == 2 and "bad_card.yaml" in res.output and "not a valid regular expression" in res.output
     assert len(res.output.strip().splitlines()) == 1
+
+
+def test_a_yaml_key_given_twice_is_refused(tmp_path):
+    p = tmp_path / "twice.yaml"
+    p.write_text("name: r\nsources:\n  - card: visdrone\n    filters: {min_box_side: 4}\n    filters: {background: drop}\n")
+    with pytest.raises(FlyposeError, match=r"twice\.yaml line 5: the key 'filters' is given twice \(first on line 4\)"):
+        read_yaml(p)
+
+
+@pytest.mark.parametrize("name", ["..", "."])
+def test_a_source_named_as_a_path_step_is_refused(tmp_path, name):
+    p = tmp_path / "r.yaml"
+    p.write_text(f"name: r\nsources:\n  - card: visdrone\n    name: '{name}'\n    splits:\n      val: {{root: x}}\n"
+                 "outputs:\n  test: {role: test, include: ['..:val']}\n")
+    res = CliRunner().invoke(main, ["build", str(p), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 2 and "r.yaml" in res.output
+    assert not (tmp_path / "out").exists()
