@@ -59,6 +59,18 @@ def _print_conversion(result, out: Path, report: Path, quiet: bool) -> None:
     click.echo(f"wrote {out}\nreport {report}")
 
 
+def _annotation_inputs(card, source: Path, split: str | None, annotations: str | None) -> list[Path]:
+    """The annotation files a conversion will read (none when SOURCE cannot be resolved yet:
+    convert then says why)."""
+    from .convert import resolve_layout
+    from .errors import FlyposeError
+
+    try:
+        return list(resolve_layout(card, source, split, None, annotations).annotation_files)
+    except FlyposeError:
+        return []
+
+
 CONVERT_HELP = """Convert one split of DATASET (a card name) found at SOURCE into OUT.json.
 
 \b
@@ -117,6 +129,12 @@ def convert_cmd(ctx, dataset, source, output, split, images_root, annotations_gl
         split = split or "all"
     else:
         card = load_card(dataset)
+    from .convert import report_path_for
+    from .io import check_outputs
+
+    inputs = {"SOURCE": source, **{f"annotation file {f.name}": f
+                                   for f in _annotation_inputs(card, source, split, annotations_glob)}}
+    check_outputs({"-o": output, "--report": report_path_for(output, report)}, inputs)
     result = convert(card, source, split=split, images_root=images_root,
                      annotations=annotations_glob, strict=strict, verify_images=verify_images,
                      point_box_size=point_box_size, progress=not quiet and sys.stderr.isatty())
@@ -175,8 +193,10 @@ def build_cmd(recipe, out_dir, link, copy, hash_images, strict, quiet):
 def stats_cmd(file, by, csv_path, json_path, plot_path):
     """Images, persons, don't-care regions, box sizes, modality and altitude of a COCO person FILE."""
     from .core import PersonSet
-    from .io import atomic_write_bytes, write_json
+    from .io import atomic_write_bytes, check_outputs, write_json
     from .stats import compute_stats, format_table, plot_box_sizes, to_csv
+
+    check_outputs({"--csv": csv_path, "--json": json_path, "--plot": plot_path}, {"FILE": file})
 
     persons = PersonSet.from_coco(file)
     rows = compute_stats(persons, by=by)
@@ -206,7 +226,9 @@ def stats_cmd(file, by, csv_path, json_path, plot_path):
 def eval_cmd(gt, results, iou_type, max_dets, area_ranges, sigmas, by, category, json_path, plot_path):
     """Score RESULTS (a COCO results list) against GT exactly as pycocotools does, and more."""
     from .evaluate import evaluate, format_summary, plot_pr
-    from .io import write_json
+    from .io import check_outputs, write_json
+
+    check_outputs({"--json": json_path, "--plot": plot_path}, {"GT": gt, "RESULTS": results})
 
     res = evaluate(gt, results, iou_type, max_dets=max_dets, area_ranges=area_ranges, sigmas=sigmas, by=by,
                    category=category)
@@ -261,8 +283,10 @@ def augment_preview_cmd(dataset, images_root, preset, n, seed, output):
 @click.option("--examples", default=3, show_default=True, help="Examples shown per finding code.")
 def validate_cmd(file, images_root, margin, json_path, fix_path, examples):
     """Lint a COCO person FILE (boxes or pose). Exit 0 clean, 1 errors found, 2 unusable input."""
-    from .io import write_json
+    from .io import check_outputs, write_json
     from .validate import format_report, validate_file, write_fixed
+
+    check_outputs({"--json": json_path, "--fix": fix_path}, {"FILE": file})
 
     report, data = validate_file(file, images_root=images_root, margin=margin)
     click.echo(format_report(report, examples))

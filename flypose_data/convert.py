@@ -24,7 +24,7 @@ from .io import gc_paused, read_text, write_json
 from .ledger import Ledger
 from .source import SourceImage, SourceLayout, SourceObject
 
-__all__ = ["AREA_RULE", "ConversionResult", "convert", "resolve_layout", "write_result"]
+__all__ = ["AREA_RULE", "ConversionResult", "convert", "report_path_for", "resolve_layout", "write_result"]
 
 
 @dataclass
@@ -430,11 +430,17 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     return out
 
 
+def report_path_for(out: str | Path, report: str | Path | None = None) -> Path:
+    """Where a conversion's report goes: `report`, or OUT.report.json beside OUT."""
+    out = Path(out)
+    return Path(report) if report else out.with_name(out.name.removesuffix(".json") + ".report.json")
+
+
 def write_result(result: ConversionResult, out: str | Path, report: str | Path | None = None) -> Path:
     """Write the COCO file and its report (default OUT.report.json), each atomically."""
     out = Path(out)
     write_json(out, result.coco)
-    report_path = Path(report) if report else out.with_name(out.name.removesuffix(".json") + ".report.json")
+    report_path = report_path_for(out, report)
     rep = result.report()
     rep["output"] = out.name
     write_json(report_path, rep, indent=True)

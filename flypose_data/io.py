@@ -60,6 +60,29 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+def check_outputs(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
+    """Refuse, before anything is written, an output that is one of the inputs or another output
+    (same resolved path, or the same file through a link): `--json` onto the ground truth, `-o`
+    onto the source, `--report` onto `-o`. Keys are the option names the messages use."""
+    def key(p: Any) -> tuple:
+        path = Path(p)
+        try:
+            st = path.stat()
+            return ("inode", st.st_dev, st.st_ino)
+        except OSError:
+            return ("path", os.path.realpath(path))
+
+    seen: dict[tuple, str] = {key(p): name for name, p in inputs.items() if p is not None}
+    for name, p in outputs.items():
+        if p is None:
+            continue
+        k = key(p)
+        if k in seen:
+            raise FlyposeError(f"{name} {p}: that is also {seen[k]}; writing it would destroy what is read. "
+                               "Name another file")
+        seen[k] = name
+
+
 def dumps_json(obj: Any, indent: bool = False) -> bytes:
     """Sorted keys so the same data always gives the same bytes."""
     opts = orjson.OPT_SORT_KEYS | orjson.OPT_SERIALIZE_NUMPY

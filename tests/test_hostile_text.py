@@ -88,3 +88,35 @@ def test_a_source_named_as_a_path_step_is_refused(tmp_path, name):
     res = CliRunner().invoke(main, ["build", str(p), "-o", str(tmp_path / "out")])
     assert res.exit_code == 2 and "r.yaml" in res.output
     assert not (tmp_path / "out").exists()
+
+
+def test_an_output_that_is_also_an_input_is_refused_before_writing(tmp_path, visdrone_split):
+    import json
+    import os
+
+    from flypose_data.synthetic import detections, person_set
+
+    gt = person_set(3, 2.0, seed=1)
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "r.json").write_text(json.dumps(detections(gt, seed=1)))
+    before = (tmp_path / "gt.json").read_bytes()
+    os.symlink(tmp_path / "gt.json", tmp_path / "link.json")
+    runner = CliRunner()
+    cases = [
+        ["stats", str(tmp_path / "gt.json"), "--json", str(tmp_path / "gt.json")],
+        ["stats", str(tmp_path / "gt.json"), "--csv", str(tmp_path / "link.json")],   # the same file by a link
+        ["eval", str(tmp_path / "gt.json"), str(tmp_path / "r.json"), "--json", str(tmp_path / "gt.json")],
+        ["eval", str(tmp_path / "gt.json"), str(tmp_path / "r.json"), "--json", str(tmp_path / "r.json")],
+        ["validate", str(tmp_path / "gt.json"), "--json", str(tmp_path / "x.json"), "--fix", str(tmp_path / "x.json")],
+        ["convert", "coco_person", str(tmp_path / "gt.json"), "--split", "val2017", "-o", str(tmp_path / "gt.json")],
+        ["convert", "coco_person", str(tmp_path / "gt.json"), "--split", "val2017", "-o", str(tmp_path / "o.json"),
+         "--report", str(tmp_path / "o.json")],
+    ]
+    for args in cases:
+        res = runner.invoke(main, args)
+        assert res.exit_code == 2 and "that is also" in res.output, (args, res.output)
+        assert (tmp_path / "gt.json").read_bytes() == before
+    assert not (tmp_path / "x.json").exists() and not (tmp_path / "o.json").exists()
+    ann = next((visdrone_split / "annotations").glob("*.txt"))
+    res = runner.invoke(main, ["convert", "visdrone", str(visdrone_split), "-o", str(ann)])
+    assert res.exit_code == 2 and "annotation file" in res.output
