@@ -78,8 +78,8 @@ def check_outputs(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
             continue
         k = key(p)
         if k in seen:
-            raise FlyposeError(f"{name} {p}: that is also {seen[k]}; writing it would destroy what is read. "
-                               "Name another file")
+            what = "the input" if seen[k] in inputs else "another output"
+            raise FlyposeError(f"{name} {p}: refusing to write over {what}: that is also {seen[k]}. Name another file")
         seen[k] = name
 
 
