@@ -176,6 +176,9 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
     ledger = Ledger(strict=strict, source=str(source))
     reader = get_reader(card.format)
     options = dict(card.reader_options)
+    if Path(source).is_file() and not reader.detect(Path(source)):
+        raise FlyposeError(f"{source}: not a {card.format} annotation file, which card {card.name!r} reads "
+                           f"(see 'flypose-data convert {card.name} --help' for the layout it expects)")
 
     by_name: dict[str, SourceImage] = {}
     for image in reader.read(layout, ledger, options):

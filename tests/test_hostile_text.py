@@ -120,3 +120,19 @@ def test_an_output_that_is_also_an_input_is_refused_before_writing(tmp_path, vis
     ann = next((visdrone_split / "annotations").glob("*.txt"))
     res = runner.invoke(main, ["convert", "visdrone", str(visdrone_split), "-o", str(ann)])
     assert res.exit_code == 2 and "annotation file" in res.output
+
+
+def test_a_source_file_in_another_format_is_unusable_not_an_empty_success(tmp_path):
+    (tmp_path / "hello.json").write_text('{"hello": "world"}')
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(tmp_path / "some.jpg"), np.zeros((10, 10, 3), np.uint8))
+    runner = CliRunner()
+    res = runner.invoke(main, ["convert", "generic", "--format", "coco", "--person-class", "person",
+                               str(tmp_path / "hello.json"), "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 2 and "not a coco_json annotation file" in res.output
+    res = runner.invoke(main, ["convert", "visdrone", str(tmp_path / "some.jpg"), "--split", "val",
+                               "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 2 and "some.jpg: not a visdrone_txt annotation file" in res.output
+    assert not (tmp_path / "o.json").exists()
