@@ -243,6 +243,9 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
     return out
 
 
+MAX_CAP = 1_000_000
+
+
 def parse_max_dets(value: str | Sequence[int] | None, gt: dict, iou_type: str) -> list[int]:
     """'1,10,100' or 'auto' (the cap covers the most persons in one image) or None (defaults)."""
     default = [1, 10, 100] if iou_type == "bbox" else [20]
@@ -264,6 +267,8 @@ def parse_max_dets(value: str | Sequence[int] | None, gt: dict, iou_type: str) -
         caps = [int(v) for v in value]
     if not caps or any(c < 1 for c in caps):
         raise FlyposeError(f"--max-dets {value!r}: caps must be positive integers")
+    if any(c > MAX_CAP for c in caps):  # the engine's counters are 32-bit; no image holds that many
+        raise FlyposeError(f"--max-dets {value!r}: a cap must be at most {MAX_CAP:,}")
     if iou_type == "bbox" and len(caps) != 3:
         raise FlyposeError(f"--max-dets {value!r}: box evaluation takes three caps (AR is reported at each)")
     return sorted(caps)

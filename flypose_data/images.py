@@ -50,7 +50,10 @@ def _under(path: str, root: str) -> bool:
 
 
 def header_size(path: Path) -> tuple[int, int] | None:
-    """(width, height) from the file header, without decoding; None when unreadable."""
+    """(width, height) from the file header, without decoding; None when unreadable. Only regular
+    files (and links to them) are opened: a FIFO named like an image would block the read."""
+    if not os.path.isfile(path):
+        return None
     try:
         w, h = imagesize.get(str(path))
     except (OSError, ValueError):
@@ -63,16 +66,23 @@ def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
     import cv2
     import numpy as np
 
+    if os.path.lexists(path) and not os.path.isfile(path):
+        return None, "image_unreadable: not a regular file (a FIFO, a device or a folder); not opened"
     try:
         data = path.read_bytes()
     except FileNotFoundError:
         return None, f"image_not_found: {path} does not exist"
     except OSError as exc:
         return None, f"image_unreadable: {exc.strerror}"
+    if not data:
+        return None, "image_unreadable: the file is empty"
     # libjpeg decodes a truncated file with grey fill and only a warning: check the end marker.
     truncated = (data[:2] == b"\xff\xd8" and not data.rstrip(b"\0").endswith(b"\xff\xd9")) or (
         data[:4] == b"\x89PNG" and b"IEND" not in data[-16:])
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        img = None
     size = None if img is None else (int(img.shape[1]), int(img.shape[0]))
     if truncated:
         return size, "image_truncated: the file ends before the image data does"

@@ -136,3 +136,30 @@ def test_a_source_file_in_another_format_is_unusable_not_an_empty_success(tmp_pa
                                "-o", str(tmp_path / "o.json")])
     assert res.exit_code == 2 and "some.jpg: not a visdrone_txt annotation file" in res.output
     assert not (tmp_path / "o.json").exists()
+
+
+def test_special_and_empty_image_files_are_report_entries_not_hangs(tmp_path):
+    import os
+
+    from flypose_data.images import decode_check, header_size
+
+    fifo = tmp_path / "frame.jpg"
+    os.mkfifo(fifo)
+    assert header_size(fifo) is None  # returns at once instead of blocking on the FIFO
+    assert decode_check(fifo) == (None, "image_unreadable: not a regular file (a FIFO, a device or a folder); not opened")
+    empty = tmp_path / "empty.jpg"
+    empty.write_bytes(b"")
+    assert decode_check(empty) == (None, "image_unreadable: the file is empty")
+
+
+def test_max_dets_out_of_range_is_a_clear_error(tmp_path):
+    import json
+
+    from flypose_data.synthetic import detections, person_set
+
+    gt = person_set(2, 2.0, seed=1)
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "r.json").write_text(json.dumps(detections(gt, seed=1)))
+    res = CliRunner().invoke(main, ["eval", str(tmp_path / "gt.json"), str(tmp_path / "r.json"),
+                                    "--max-dets", "1,10,18446744073709551616"])
+    assert res.exit_code == 2 and "a cap must be at most" in res.output and "Traceback" not in res.output
