@@ -139,10 +139,6 @@ class FilterLedger:
     images_kept: int = 0
     images_dropped_by_reason: Counter = field(default_factory=Counter)
 
-    def balanced(self) -> bool:
-        return (self.read == self.kept + self.ignored + self.dropped
-                and self.images_read == self.images_kept + sum(self.images_dropped_by_reason.values()))
-
     def add(self, other: "FilterLedger") -> None:
         for name in ("read", "kept", "ignored", "dropped", "images_read", "images_kept"):
             setattr(self, name, getattr(self, name) + getattr(other, name))
@@ -221,9 +217,6 @@ def apply_filters(coco: PersonSet | dict, filters: dict[str, Any],
 
 
 # ---------------------------------------------------------------- merge
-
-
-
 
 
 def _hash_images(paths: list[Path], progress: bool = False) -> list[str]:

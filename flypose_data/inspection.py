@@ -29,7 +29,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from .core.built_set import BuiltSet, ImageLocator, locate_images
+from .core.built_set import BuiltSet, load_with_images
 from .core.keypoints import KEYPOINT_NAMES, SKELETON
 from .core.person_set import IMAGE_ATTRIBUTES, PersonSet
 from .errors import FlyposeError
@@ -94,20 +94,6 @@ def skeleton():
     return fo.KeypointSkeleton(labels=list(KEYPOINT_NAMES), edges=[[i - 1, j - 1] for i, j in SKELETON])
 
 
-def _load(data: PersonSet | BuiltSet | str | Path, images_root: str | Path | None) -> tuple[PersonSet, ImageLocator]:
-    if isinstance(data, BuiltSet):
-        return data.load(), data
-    if isinstance(data, PersonSet):
-        persons, path = data, None
-    else:
-        persons, path = PersonSet.from_coco(data), data
-    images = locate_images(path, images_root)
-    if images is None:
-        raise FlyposeError(f"{path or 'the set'}: where are its images? pass --images-root DIR "
-                           "(a built set's file finds them through its manifest)")
-    return persons, images
-
-
 def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | Path | None = None,
                 name: str | None = None, results: str | Path | list | None = None,
                 findings: str | Path | dict | None = None, threshold: float = 0.5,
@@ -116,7 +102,7 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
     `results` (a COCO results list) matched to the ground truth and `findings` (validate --json)
     as tags. An existing dataset of the same `name` is replaced unless `overwrite=False`."""
     fo = import_fiftyone()
-    persons, images = _load(data, images_root)
+    persons, images = load_with_images(data, images_root)
     name = name or _default_name(data)
     if fo.dataset_exists(name):
         if not overwrite:

@@ -19,7 +19,7 @@ from typing import Any, Callable
 import cv2
 import numpy as np
 
-from .core.built_set import locate_images, read_image
+from .core.built_set import load_with_images, read_image
 from .core.person_set import PersonSet
 from .errors import FlyposeError
 from .images import safe_relative
@@ -225,11 +225,7 @@ def render_set(data: PersonSet | str | Path, out_dir: str | Path, *, images_root
                workers: int | None = None) -> list[Path]:
     """Write overlays of `data` into `out_dir`: one PNG per image (named after its file_name), or
     with `as_grid` one contact sheet `grid.png`. Returns the written paths."""
-    persons = data if isinstance(data, PersonSet) else PersonSet.from_coco(data)
-    images = locate_images(None if isinstance(data, PersonSet) else data, images_root)
-    if images is None:
-        raise FlyposeError(f"{data}: where are its images? pass --images-root DIR "
-                           "(a built set's file finds them through its manifest)")
+    persons, images = load_with_images(data, images_root)
     result_list = read_json(results) if isinstance(results, (str, Path)) else results
     if result_list is not None and not isinstance(result_list, list):
         raise FlyposeError(f"{results}: expected a COCO results list")

@@ -7,8 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from .augment import TopDownAffine, apply_to_annotations, load_preset
-from .core.built_set import locate_images, read_image
-from .core.person_set import PersonSet
+from .core.built_set import load_with_images, read_image
 from .errors import FlyposeError
 from .render import draw_annotations, fit_tile, grid, label, write_png
 
@@ -23,10 +22,8 @@ def preview(dataset: str | Path, images_root: str | Path | None = None, preset: 
     Pose presets (those holding a TopDownAffine) work per person, detection presets per image.
     Images are read under `images_root`, or through the build manifest for a built set's file.
     """
-    persons = PersonSet.from_coco(dataset).unique_images()
-    images = locate_images(dataset, images_root)
-    if images is None:
-        raise FlyposeError(f"{dataset}: where are its images? pass --images-root DIR")
+    persons, images = load_with_images(dataset, images_root)
+    persons = persons.unique_images()
     transform = load_preset(preset, seed=seed)
     crops = [t for t in transform.transforms if isinstance(t, TopDownAffine)]
     per_person = bool(crops)

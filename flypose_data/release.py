@@ -23,7 +23,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from . import __version__
-from .core.built_set import ImageFolder, ImageLocator, locate_images
+from .core.built_set import ImageFolder, ImageLocator, require_images
 from .core.geometry import iou_matrix, num_keypoints
 from .core.keypoints import KEYPOINT_NAMES
 from .core.person_set import PersonSet, bin_label, coco_document
@@ -379,9 +379,7 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
     coco = read_json(annotations)
     if not isinstance(coco, dict) or not isinstance(coco.get("images"), list):
         raise FlyposeError(f"{annotations}: not a COCO file (expected an object with an 'images' list)")
-    locator = locate_images(annotations, images_dir)
-    if locator is None:
-        raise FlyposeError(f"{annotations}: where are its images? pass --images DIR")
+    locator = require_images(annotations, images_dir, option="--images")
     if images_dir is not None and not Path(images_dir).is_dir():
         raise FlyposeError(f"--images {images_dir}: not a folder")
     sources = _collect_images(coco["images"], locator)  # path safety first: nothing outside is read

@@ -169,8 +169,7 @@ def validate(data: Any, report: Report, images_root: str | Path | None = None, m
     # Every well-formed record goes into the set, dangling and duplicated ids too: they are findings.
     persons = PersonSet(images_ok, anns_ok, data, source=report.source, strict=False)
 
-    pose = _check_categories(data["categories"], report) or persons.has_keypoints.any() or any(
-        "keypoints" in a for a in anns_ok)
+    pose = _check_categories(data["categories"], report) or any("keypoints" in a for a in anns_ok)
     _check_ids(persons, data["categories"], report)
     _check_boxes(persons, report)
     if pose:

@@ -176,6 +176,25 @@ def locate_images(dataset: str | Path | None, images_root: str | Path | None) ->
     when `dataset` is a built set's file, else None."""
     if images_root is not None:
         return ImageFolder(images_root)
-    if dataset is not None and not isinstance(dataset, dict):
+    if isinstance(dataset, (str, Path)):
         return BuiltSet.find(dataset)
     return None
+
+
+def require_images(dataset: Any, images_root: str | Path | None, option: str = "--images-root") -> ImageLocator:
+    """locate_images, or one line saying how to name the images."""
+    images = locate_images(dataset, images_root)
+    if images is None:
+        name = dataset if isinstance(dataset, (str, Path)) else "the set"
+        raise FlyposeError(f"{name}: where are its images? pass {option} DIR "
+                           "(a built set's file finds them through its manifest)")
+    return images
+
+
+def load_with_images(data: "PersonSet | BuiltSet | str | Path",
+                     images_root: str | Path | None = None) -> tuple[PersonSet, ImageLocator]:
+    """A set (a COCO file, a PersonSet or a BuiltSet) and where its images lie."""
+    if isinstance(data, BuiltSet):
+        return data.load(), data
+    persons = data if isinstance(data, PersonSet) else PersonSet.from_coco(data)
+    return persons, require_images(data, images_root)

@@ -188,7 +188,7 @@ class PersonSet:
 
     def _check_ids(self) -> None:
         for what, ids in (("images", self.image_ids), ("annotations", self.annotation_ids)):
-            uniq, first, counts = np.unique(ids, return_index=True, return_counts=True)
+            uniq, counts = np.unique(ids, return_counts=True)
             if (counts > 1).any():
                 k = int(np.flatnonzero(counts > 1)[0])
                 dup = np.flatnonzero(ids == uniq[k])
@@ -211,12 +211,6 @@ class PersonSet:
                                     np.float64).reshape(-1, NUM_KEYPOINTS, 3)
             self._kp = kp
         return self._kp
-
-    @property
-    def is_pose(self) -> bool:
-        """True when the category declares keypoints or any annotation has them."""
-        cats = self.header.get("categories") or []
-        return bool(self.has_keypoints.any()) or any(isinstance(c, dict) and "keypoints" in c for c in cats)
 
     def visibility_counts(self) -> np.ndarray:
         """(n_annotations, 3): how many of the 17 points have v = 0, 1, 2 (all zero without keypoints)."""
@@ -251,10 +245,6 @@ class PersonSet:
     def image_attribute(self, key: str, default: Any = None) -> list[Any]:
         """One image attribute for every image, in image order."""
         return [im.get("attributes", {}).get(key, default) for im in self.image_records]
-
-    def annotation_attribute(self, key: str, default: Any = None) -> list[Any]:
-        """One annotation attribute for every annotation, in annotation order."""
-        return [a.get("attributes", {}).get(key, default) for a in self.annotation_records]
 
     @property
     def persons(self) -> np.ndarray:
@@ -355,10 +345,6 @@ class PersonSet:
         cats = sorted(c["id"] for c in self.header.get("categories") or [PERSON_CATEGORY])
         start = 0 if zero_based else 1
         return {cid: start + k for k, cid in enumerate(cats)}
-
-    def category_names(self) -> dict[int, str]:
-        """COCO category id -> name."""
-        return {c["id"]: c["name"] for c in self.header.get("categories") or [PERSON_CATEGORY]}
 
     # ------------------------------------------------------------ tables
 
