@@ -374,6 +374,7 @@ def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
     with contextlib.redirect_stdout(io.StringIO()):
         coco_gt = COCO(gt)
     n = len(anns)
+    id_zero = any(a["id"] == 0 for a in anns)
     return _Loaded(
         coco_gt=coco_gt, coco_dt=None, images=gt["images"],
         gt_row={a["id"]: i for i, a in enumerate(anns)},
@@ -384,7 +385,7 @@ def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
         gt_kp=(_keypoint_matrix([a if a.get("keypoints") else {"keypoints": [0] * 3 * k} for a in anns], k)
                if iou_type == "keypoints" else None),
         dt_image=np.zeros(0, np.int64), dt_kp=None,
-        reference_engine=any(a["id"] == 0 for a in anns), gt_dict=gt if any(a["id"] == 0 for a in anns) else None)
+        reference_engine=id_zero, gt_dict=gt if id_zero else None)
 
 
 def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int) -> None:
@@ -675,6 +676,13 @@ def _empty_result(loaded: _Loaded, iou_type: str, caps: list[int], ranges: dict[
 
 
 # ---------------------------------------------------------------- presentation
+
+
+def results_type(results: list) -> str:
+    """'keypoints' when the first result has keypoints, else 'bbox' (the first result decides, as
+    in pycocotools' loadRes)."""
+    first = results[0] if results else None
+    return "keypoints" if isinstance(first, dict) and "keypoints" in first else "bbox"
 
 
 @dataclass

@@ -254,13 +254,12 @@ def _finding_tags(findings: str | Path | dict | None, sample_of_image: dict[int,
 def _matching(persons: PersonSet, results: str | Path | list | None, threshold: float):
     if results is None:
         return None, None
-    from .evaluate import match
+    from .evaluate import match, results_type
 
     result_list = read_json(results) if isinstance(results, (str, Path)) else results
     if not isinstance(result_list, list):
         raise FlyposeError(f"{results}: expected a COCO results list")
-    iou_type = "keypoints" if any(isinstance(r, dict) and "keypoints" in r for r in result_list[:1]) else "bbox"
-    return match(persons.to_coco(), result_list, iou_type, threshold=threshold), result_list
+    return match(persons.to_coco(), result_list, results_type(result_list), threshold=threshold), result_list
 
 
 def _gt_eval(matching, ann_id: int) -> dict[str, Any]:

@@ -99,10 +99,9 @@ def plan(persons: PersonSet, results: list | None = None, where: list[Condition]
     status_of_gt: dict[int, str] | None = None
     per_image: dict[int, list[tuple[dict, str]]] = {}
     if results is not None:
-        from .evaluate import match
+        from .evaluate import match, results_type
 
-        iou_type = "keypoints" if results and "keypoints" in results[0] else "bbox"
-        m = match(persons.to_coco(), results, iou_type)
+        m = match(persons.to_coco(), results, results_type(results))
         status_of_gt = m.gt_status
         for r, st in zip(results, m.result_status):
             per_image.setdefault(r["image_id"], []).append((r, st))
