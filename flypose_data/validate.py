@@ -20,7 +20,7 @@ from .core.person_set import PersonSet
 from .core.records import annotation_problem, image_problem, is_number
 from .errors import FlyposeError
 from .images import decode_check, header_size
-from .io import gc_paused, loads_json, write_json
+from .io import check_outputs, gc_paused, loads_json, write_json
 from .schema import schema_errors
 
 ERROR, WARNING = "error", "warning"
@@ -412,8 +412,7 @@ def fix(data: dict) -> tuple[dict, dict[str, int]]:
 
 
 def write_fixed(data: dict, source: Path, out: Path) -> dict[str, int]:
-    if out.resolve() == source.resolve():
-        raise FlyposeError(f"--fix {out}: refusing to write over the input; name a new file")
+    check_outputs({"--fix": out}, {"FILE": source})
     fixed, changed = fix(data)
     write_json(out, fixed)
     return changed
