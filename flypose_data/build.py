@@ -6,7 +6,6 @@ import hashlib
 import os
 import shutil
 from collections import Counter
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from .io import (
     read_json,
     sha256_bytes,
     sha256_file,
+    thread_map,
     write_json,
 )
 from .recipe import Recipe, SourceSpec, SplitSpec, load_recipe
@@ -220,9 +220,7 @@ def apply_filters(coco: PersonSet | dict, filters: dict[str, Any],
 
 
 def _hash_images(paths: list[Path], progress: bool = False) -> list[str]:
-    workers = max(1, min(8, os.cpu_count() or 1))
-    with ThreadPoolExecutor(workers) as pool:  # hashlib releases the GIL on large buffers
-        return list(_bar(pool.map(sha256_file, paths), progress, "hash images"))
+    return thread_map(sha256_file, paths, progress, "hash images")  # hashlib releases the GIL
 
 
 def merge(parts: list[tuple[str, str, PersonSet, Path]], role: str, repeats: dict[str, int],

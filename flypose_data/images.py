@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path, PurePosixPath
 
 import imagesize
@@ -93,6 +92,6 @@ def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
 
 def decode_many(paths: list[Path]) -> list[tuple[tuple[int, int] | None, str | None]]:
     """decode_check over all cores (OpenCV releases the GIL while decoding)."""
-    workers = max(1, min(8, os.cpu_count() or 1))
-    with ThreadPoolExecutor(workers) as pool:
-        return list(pool.map(decode_check, paths))
+    from .io import thread_map
+
+    return thread_map(decode_check, paths)

@@ -60,6 +60,19 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return path
 
 
+def thread_map(fn: Any, items: list, progress: bool = False, desc: str = "", workers: int | None = None) -> list:
+    """`fn` over `items` on a thread per core (at most 8), results in input order, with a progress
+    bar when asked. For work that releases the GIL: hashing, OpenCV's decode, draw and encode."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tqdm import tqdm
+
+    n = workers or max(1, min(8, os.cpu_count() or 1))
+    with ThreadPoolExecutor(n) as pool:
+        return list(tqdm(pool.map(fn, items), total=len(items), desc=desc, unit="", disable=not progress,
+                         leave=False))
+
+
 def check_outputs(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
     """Refuse, before anything is written, an output that is one of the inputs or another output
     (same resolved path, or the same file through a link): `--json` onto the ground truth, `-o`

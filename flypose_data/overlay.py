@@ -9,12 +9,10 @@ altitude and counts. Deterministic (same input, same bytes) and parallel over th
 
 from __future__ import annotations
 
-import os
 import re
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import cv2
 import numpy as np
@@ -23,7 +21,7 @@ from .core.built_set import load_with_images, read_image
 from .core.person_set import PersonSet
 from .errors import FlyposeError
 from .images import safe_relative
-from .io import read_json
+from .io import read_json, thread_map
 from .render import (
     DONT_CARE,
     FALSE_POSITIVE,
@@ -240,7 +238,7 @@ def render_set(data: PersonSet | str | Path, out_dir: str | Path, *, images_root
 
     written: list[Path] = []
     if as_grid:
-        tiles = list(_parallel(lambda it: fit_tile(one(it), GRID_TILE), items, progress, workers))
+        tiles = list(thread_map(lambda it: fit_tile(one(it), GRID_TILE), items, progress, "render", workers))
         written.append(write_png(out_dir / "grid.png", grid(tiles, columns=4)))
         return written
 
@@ -248,16 +246,5 @@ def render_set(data: PersonSet | str | Path, out_dir: str | Path, *, images_root
         rel = safe_relative(unique.images[item.row].file_name) or f"image_{unique.images[item.row].id}"
         return write_png(out_dir / f"{rel}.png", one(item))
 
-    written.extend(_parallel(write, items, progress, workers))
+    written.extend(thread_map(write, items, progress, "render", workers))
     return written
-
-
-def _parallel(fn: Callable, items: list, progress: bool, workers: int | None) -> list:
-    """`fn` over `items` on a thread per core (OpenCV's decode, drawing and PNG encode release the
-    GIL), results in input order."""
-    from tqdm import tqdm
-
-    n = workers or max(1, min(8, os.cpu_count() or 1))
-    with ThreadPoolExecutor(n) as pool:
-        return list(tqdm(pool.map(fn, items), total=len(items), desc="render", unit="img",
-                         disable=not progress, leave=False))
