@@ -160,7 +160,7 @@ def apply_filters(coco: PersonSet | dict, filters: dict[str, Any],
     Takes and returns a PersonSet (or a COCO dict, returned as one); the input is not changed.
     `ledger`, when given, gets the accounting of every object and image (FilterLedger).
     """
-    persons = coco if isinstance(coco, PersonSet) else PersonSet.from_coco(coco)
+    persons = PersonSet.from_coco(coco)
     led = ledger if ledger is not None else FilterLedger()
     led.read += len(persons.annotation_records)
     led.images_read += len(persons)

@@ -187,7 +187,7 @@ ALTITUDE_BINS = (0, 10, 20, 30, 40, 50)  # m; the last bin is '>= 50 m'
 
 
 def release_stats(coco: dict | PersonSet) -> dict[str, Any]:
-    ps = coco if isinstance(coco, PersonSet) else PersonSet.from_coco(coco)
+    ps = PersonSet.from_coco(coco)
     persons = ps.subset(annotations=ps.persons)
     alts = [float(a) for a in ps.image_attribute("altitude_m")]
     v = persons.keypoints[:, :, 2].astype(np.int64)  # persons without keypoints count as v=0 throughout

@@ -139,7 +139,7 @@ def build_report(data: PersonSet | str | Path, *, images_root: str | Path | None
                  findings: str | Path | dict | None = None, eval_json: str | Path | dict | None = None,
                  title: str | None = None) -> str:
     """The HTML page (a string). Thumbnails need the images: `images_root`, or a built set's file."""
-    persons = data if isinstance(data, PersonSet) else PersonSet.from_coco(data)
+    persons = PersonSet.from_coco(data)
     images = locate_images(data, images_root)
     unique = persons.unique_images()
     name = title or (Path(data).name if not isinstance(data, PersonSet) else persons.source)

@@ -26,10 +26,6 @@ def _bucket_table() -> tuple[tuple[str, float, float], ...]:
 SIDE_BUCKETS = _bucket_table()
 
 
-def as_person_set(data: PersonSet | dict | str | Path) -> PersonSet:
-    return data if isinstance(data, PersonSet) else PersonSet.from_coco(data)
-
-
 def compute_stats(data: PersonSet | dict | str | Path, by: str | None = None,
                   include_total: bool = False) -> list[dict[str, Any]]:
     """One row for the whole set, or one per value of image attribute `by` (e.g. 'source').
@@ -37,7 +33,7 @@ def compute_stats(data: PersonSet | dict | str | Path, by: str | None = None,
     With `include_total`, a last row ('all') covers the whole set. Rows come out of the
     PersonSet's pandas frames.
     """
-    persons = as_person_set(data)
+    persons = PersonSet.from_coco(data)
     images = persons.to_pandas("images", attributes=False)
     anns = persons.to_pandas("annotations", attributes=False)
     key_name = by or "set"
@@ -141,7 +137,7 @@ def box_size_figure(data: PersonSet | dict | str | Path, by: str = "source"):
     from .render import new_figure
 
     sides = {key: side_length(group.boxes[group.persons])
-             for key, group in as_person_set(data).group_by(by).items()}
+             for key, group in PersonSet.from_coco(data).group_by(by).items()}
     sides = {key: v for key, v in sides.items() if len(v)}
     fig, ax = new_figure((7, 4))
     bins = np.geomspace(1, 1024, 41)

@@ -196,5 +196,5 @@ def load_with_images(data: "PersonSet | BuiltSet | str | Path",
     """A set (a COCO file, a PersonSet or a BuiltSet) and where its images lie."""
     if isinstance(data, BuiltSet):
         return data.load(), data
-    persons = data if isinstance(data, PersonSet) else PersonSet.from_coco(data)
+    persons = PersonSet.from_coco(data)
     return persons, require_images(data, images_root)

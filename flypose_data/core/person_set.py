@@ -101,10 +101,13 @@ class PersonSet:
     # ------------------------------------------------------------ readers and writers
 
     @classmethod
-    def from_coco(cls, data: str | Path | Mapping[str, Any], *, strict: bool = True) -> "PersonSet":
-        """From a COCO file or dict. The first bad record is an error naming its JSON path
-        (`annotations[3].bbox`). With `strict`, an annotation whose image is not in the set, or an
-        id used twice, is an error too; `strict=False` keeps them (validate reports them)."""
+    def from_coco(cls, data: "str | Path | Mapping[str, Any] | PersonSet", *, strict: bool = True) -> "PersonSet":
+        """From a COCO file or dict (a PersonSet is returned as it is, so every function can take
+        either). The first bad record is an error naming its JSON path (`annotations[3].bbox`).
+        With `strict`, an annotation whose image is not in the set, or an id used twice, is an
+        error too; `strict=False` keeps them (validate reports them)."""
+        if isinstance(data, PersonSet):
+            return data
         with gc_paused():  # a bulk load: the parse and the columns make millions of objects
             if isinstance(data, (str, Path)):
                 source = str(data)
