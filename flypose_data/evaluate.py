@@ -15,7 +15,9 @@ Quirks of the reference reproduced on purpose (each is tested):
 2. Crowd GT is matched by intersection over the *detection* area and may absorb many detections;
    detections matched to ignored GT count as neither TP nor FP.
 3. Detections are sorted per image by score with a stable sort, so ties keep input order; only
-   the top ``maxDets[-1]`` per image are evaluated.
+   the top ``maxDets[-1]`` per image and category are evaluated. The cap is applied here, before
+   the engine sees the results (``_capped``): the same detections are scored, and a dense aerial
+   scene (150 results per image, cap 20 for keypoints) costs the engine a seventh of the work.
 4. The area of a detection is ``w*h`` of its box; a keypoint result without ``bbox`` gets the box
    of its keypoints' extent. The *first* result decides: if it has ``bbox``, every result is
    treated as a box result (pycocotools' loadRes does the same).
@@ -333,7 +335,7 @@ class EngineRun:
     recall: np.ndarray           # [T, K, A, M]
     iou_thresholds: np.ndarray
     recall_thresholds: np.ndarray
-    matches: dict[int, int]      # detection index (0-based, input order) -> GT annotation id
+    matches: dict[int, int]      # engine row (an index into _Loaded.dt_kept) -> GT annotation id
 
 
 @dataclass
@@ -346,19 +348,27 @@ class _Loaded:
     coco_gt: Any
     coco_dt: Any
     images: list[dict]
-    gt_row: dict[int, int]            # annotation id -> row of the arrays below
+    # annotation ids, one row per annotation. numpy, not a dict: the ids' int objects would pin
+    # every arena of the freed ground-truth dicts, and the results parse needs that memory
+    gt_ids: np.ndarray
     gt_image: np.ndarray
     gt_area: np.ndarray
     gt_crowd: np.ndarray
     gt_nkpt: np.ndarray
     gt_kp: np.ndarray | None          # [n, K, 3]
-    dt_image: np.ndarray
-    dt_kp: np.ndarray | None          # [n, K, 3], in input order
+    dt_image: np.ndarray              # every result's image id, in input order
+    dt_kept: np.ndarray               # input index of each result the engine holds (its id - 1)
+    dt_kp: np.ndarray | None          # [len(dt_kept), K, 3]: the held results' keypoints
     # pycocotools itself scores a ground truth with annotation id 0 (it reads match id 0 as 'no
     # match', hotcoco does not): then the dicts are kept for it
     reference_engine: bool = False
     gt_dict: dict | None = None
     dt_list: list | None = None
+
+    def gt_rows(self, ids: np.ndarray) -> np.ndarray:
+        """Rows of annotation ids (ids are unique: prepare_gt refuses duplicates)."""
+        order = np.argsort(self.gt_ids, kind="stable")
+        return order[np.searchsorted(self.gt_ids, ids, sorter=order)]
 
 
 def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
@@ -377,22 +387,44 @@ def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
     id_zero = any(a["id"] == 0 for a in anns)
     return _Loaded(
         coco_gt=coco_gt, coco_dt=None, images=gt["images"],
-        gt_row={a["id"]: i for i, a in enumerate(anns)},
+        gt_ids=np.fromiter((a["id"] for a in anns), np.int64, n),
         gt_image=np.fromiter((a["image_id"] for a in anns), np.int64, n),
         gt_area=np.fromiter((a["area"] for a in anns), np.float64, n),
         gt_crowd=np.fromiter((a.get("iscrowd", 0) for a in anns), np.int8, n),
         gt_nkpt=np.fromiter((a.get("num_keypoints", 0) for a in anns), np.int64, n),
         gt_kp=(_keypoint_matrix([a if a.get("keypoints") else {"keypoints": [0] * 3 * k} for a in anns], k)
                if iou_type == "keypoints" else None),
-        dt_image=np.zeros(0, np.int64), dt_kp=None,
+        dt_image=np.zeros(0, np.int64), dt_kept=np.zeros(0, np.int64), dt_kp=None,
         reference_engine=id_zero, gt_dict=gt if id_zero else None)
 
 
-def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int) -> None:
+def _capped(results: list[dict], image_ids: np.ndarray, cap: int) -> np.ndarray:
+    """Input indices, in input order, of the results pycocotools evaluates: per image and category
+    the `cap` highest scores, ties in input order (its stable sort, quirk 3). The rest never reach
+    a match or a precision cell, so leaving them out of the engine changes no number."""
+    n = len(results)
+    categories = np.fromiter((r["category_id"] for r in results), np.int64, n)
+    scores = np.fromiter((r["score"] for r in results), np.float64, n)
+    order = np.lexsort((np.arange(n), -scores, categories, image_ids))
+    img, cat = image_ids[order], categories[order]
+    new_group = np.r_[True, (img[1:] != img[:-1]) | (cat[1:] != cat[:-1])] if n else np.zeros(0, bool)
+    starts = np.flatnonzero(new_group)
+    rank = np.arange(n) - np.repeat(starts, np.diff(np.r_[starts, n]))
+    return np.sort(order[rank < cap])
+
+
+def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int, cap: int,
+                 warnings: list[str]) -> None:
+    loaded.dt_image = np.fromiter((r["image_id"] for r in results), np.int64, len(results))
+    loaded.dt_kept = _capped(results, loaded.dt_image, cap)
+    if len(loaded.dt_kept) < len(results):
+        warnings.append(f"{len(results) - len(loaded.dt_kept):,} result(s) past the per-image cap of {cap} were not "
+                        "scored (pycocotools scores only each image's top maxDets[-1]); --max-dets auto sets the "
+                        "cap to the most persons in one image")
+        results = [results[i] for i in loaded.dt_kept.tolist()]
     if results:
         with contextlib.redirect_stdout(io.StringIO()):
             loaded.coco_dt = loaded.coco_gt.loadRes(results)
-    loaded.dt_image = np.fromiter((r["image_id"] for r in results), np.int64, len(results))
     loaded.dt_kp = _keypoint_matrix(results, k) if iou_type == "keypoints" else None
     if loaded.reference_engine:
         loaded.dt_list = results
@@ -472,7 +504,7 @@ def _run_engine(loaded: _Loaded, iou_type: str, max_dets: list[int],
         # pairs at threshold 0.5 (area 'all', last cap): the same as pycocotools' dtMatches[0]
         # (tests/test_evaluate.py checks), and far cheaper than converting eval_imgs
         for dt_id, gt_id in _diagnostics(ev, loaded, 0.5)["dt_match"].items():
-            matches[int(dt_id) - 1] = int(gt_id)  # loadRes numbers results 1..N in input order
+            matches[int(dt_id) - 1] = int(gt_id)  # loadRes numbers the held results 1..N
     return EngineRun(np.asarray(ev.eval["precision"]), np.asarray(ev.eval["recall"]),
                      np.asarray(ev.params.iouThrs), np.asarray(ev.params.recThrs), matches)
 
@@ -531,7 +563,7 @@ def _per_keypoint(matches: dict[int, int], loaded: _Loaded, sigmas: list[float])
     k = len(sigmas)
     var = (2 * np.asarray(sigmas)) ** 2
     dt_idx = np.fromiter(matches.keys(), np.int64, len(matches))
-    gt_idx = np.fromiter((loaded.gt_row[g] for g in matches.values()), np.int64, len(matches))
+    gt_idx = loaded.gt_rows(np.fromiter(matches.values(), np.int64, len(matches)))
     # matched to an ignored GT (quirk 1) is not a real pair
     real = (loaded.gt_crowd[gt_idx] == 0) & (loaded.gt_nkpt[gt_idx] > 0)
     dt_idx, gt_idx = dt_idx[real], gt_idx[real]
@@ -590,7 +622,7 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
                          warnings=warnings)
     if not dets:
         warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)")
-    _add_results(loaded, dets, iou_type, n_kpts)
+    _add_results(loaded, dets, iou_type, n_kpts, caps[-1], warnings)
     return _Inputs(loaded, caps, kpt_sigmas, warnings, cat)
 
 
@@ -717,7 +749,7 @@ def match(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bb
     """Match `results` to `gt` at `threshold` (IoU for boxes, OKS for keypoints)."""
     inp = _inputs(gt, results, iou_type, max_dets, sigmas, category)
     loaded = inp.loaded
-    gt_ids = list(loaded.gt_row)
+    gt_ids = loaded.gt_ids.tolist()
     n_dets = len(loaded.dt_image)
     status, matched = ["ignored"] * n_dets, [None] * n_dets
     gt_status: dict[int, str] = {i: "ignored" for i in gt_ids}
@@ -726,14 +758,15 @@ def match(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bb
         ev = _engine_eval(loaded, iou_type, inp.caps, {"all": (0.0, 1e10)}, inp.sigmas, None)
         diag = _diagnostics(ev, loaded, threshold)
         threshold = diag["iou_thr"]
+        index = loaded.dt_kept.tolist()  # the engine numbers the held results 1..N
         for dt_id, st in diag["dt_status"].items():
-            status[int(dt_id) - 1] = st  # results are numbered 1..N in input order
+            status[index[int(dt_id) - 1]] = st
         for dt_id, gt_id in diag["dt_match"].items():
-            matched[int(dt_id) - 1] = int(gt_id)
+            matched[index[int(dt_id) - 1]] = int(gt_id)
         for gt_id, st in diag["gt_status"].items():
             gt_status[int(gt_id)] = "tp" if st == "matched" else st
         for gt_id, dt_id in diag["gt_match"].items():
-            gt_match[int(gt_id)] = int(dt_id) - 1
+            gt_match[int(gt_id)] = index[int(dt_id) - 1]
     else:  # nothing to match: every GT the engine would count is missed
         real = (loaded.gt_crowd == 0) & ((loaded.gt_nkpt > 0) if iou_type == "keypoints" else True)
         for gt_id, r in zip(gt_ids, real.tolist()):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import hashlib
 import os
+import re
 import secrets
 from contextlib import contextmanager
 from pathlib import Path
@@ -125,6 +126,10 @@ def loads_json(raw: bytes, source: str | os.PathLike) -> Any:
     if raw.startswith(b"\xef\xbb\xbf"):
         raw = raw[3:]
     try:
+        if len(raw) > 2 * ARRAY_PIECE_BYTES:
+            pieces = _array_in_pieces(raw)
+            if pieces is not None:
+                return pieces
         return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
         bad = _non_finite_token(raw, getattr(exc, "pos", 0))
@@ -134,6 +139,38 @@ def loads_json(raw: bytes, source: str | os.PathLike) -> Any:
                                "writes it for a float that is not finite); write finite numbers, or "
                                "json.dump(..., allow_nan=False) to find where they come from") from None
         raise FlyposeError(f"{source}: not valid JSON ({exc}); fix the file or re-export it") from None
+
+
+ARRAY_PIECE_BYTES = 8 << 20
+_OBJECT_GAP = re.compile(rb"\}\s*,\s*\{")
+
+
+def _array_in_pieces(raw: bytes) -> list | None:
+    """A top-level JSON array of objects (a results file) parsed in pieces of about
+    ARRAY_PIECE_BYTES: orjson builds a working copy of about twice its input before it makes any
+    Python object, and for a 100 MB results file that copy is the evaluation's peak memory.
+
+    The pieces are cut at '}, {' gaps. A cut inside a string leaves the piece before it with an
+    unterminated string, and one inside a nested value leaves it unbalanced, so a wrong cut never
+    parses: then (or when the text is not an array) this returns None and the caller parses the
+    whole, which gives the same list or the same error."""
+    first = len(raw) - len(raw.lstrip())
+    last = len(raw.rstrip()) - 1
+    if raw[first:first + 1] != b"[" or raw[last:last + 1] != b"]":
+        return None
+    out: list = []
+    pos = first + 1
+    while True:
+        gap = _OBJECT_GAP.search(raw, pos + ARRAY_PIECE_BYTES, last)
+        cut = gap.start() + 1 if gap else last
+        try:
+            piece = orjson.loads(b"[" + raw[pos:cut] + b"]")
+        except orjson.JSONDecodeError:
+            return None
+        out.extend(piece)
+        if gap is None:
+            return out
+        pos = gap.end() - 1
 
 
 def _non_finite_token(raw: bytes, pos: int) -> tuple[str, int, int] | None:

@@ -387,3 +387,41 @@ def test_umask_is_never_read_and_outputs_get_its_mode(tmp_path, monkeypatch):
         os.umask(old)
     assert path.stat().st_mode & 0o777 == 0o640
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"]  # no temp file left
+
+
+# ---------------------------------------------------------------- io: a large array read in pieces
+
+PIECE_CASES = {
+    "plain objects": [{"image_id": i, "score": i / 7, "bbox": [i, 1, 2, 3]} for i in range(300)],
+    "strings holding the cut pattern": [{"note": "a},{b} , {c" * (i % 3), "id": i} for i in range(300)],
+    "nested objects": [{"id": i, "parts": [{"x": i}, {"y": [{}, {"z": "}, {"}]}]} for i in range(300)],
+    "escaped quotes": [{"s": 'say \\"}, {\\" ok' * (i % 2), "id": i} for i in range(300)],
+    "numbers and nulls": [{"v": None if i % 5 else 1e300, "k": [1.5, -0.0]} for i in range(300)],
+}
+
+
+@pytest.mark.parametrize("case", sorted(PIECE_CASES))
+@pytest.mark.parametrize("indent", [False, True])
+def test_large_json_arrays_parse_in_pieces_to_the_same_list(monkeypatch, case, indent):
+    """Pieces are cut at '}, {' gaps; a cut in a string or a nested value must fall back to the
+    whole parse, so the list is always what orjson gives for the whole text."""
+    from flypose_data import io as fio
+
+    monkeypatch.setattr(fio, "ARRAY_PIECE_BYTES", 64)
+    raw = (json.dumps(PIECE_CASES[case], indent=1) if indent else json.dumps(PIECE_CASES[case])).encode()
+    assert len(raw) > 2 * 64
+    assert fio.loads_json(b"  " + raw + b"\n", "x.json") == orjson.loads(raw)
+    if case == "plain objects":  # the cuts held: the pieces path gave the list, not the fallback
+        assert fio._array_in_pieces(raw) == orjson.loads(raw)
+
+
+def test_large_json_array_errors_still_name_the_position(monkeypatch):
+    from flypose_data import io as fio
+
+    monkeypatch.setattr(fio, "ARRAY_PIECE_BYTES", 64)
+    text = json.dumps([{"score": 0.5, "id": i} for i in range(200)], indent=1)
+    text = text.replace("0.5", "NaN", 150)
+    with pytest.raises(FlyposeError, match=r"r.json line \d+ column \d+: NaN is not a JSON number"):
+        fio.loads_json(text.encode(), "r.json")
+    with pytest.raises(FlyposeError, match="not valid JSON"):
+        fio.loads_json(text.replace("NaN", "0.5").encode()[:-40], "r.json")

@@ -301,3 +301,53 @@ def test_match_counts_equal_pycocotools(iou_type, seed):
             assert m.gt_status[g] == "tp" and m.gt_match[g] == i
     crowd = {a["id"] for a in gt["annotations"] if a["iscrowd"]}
     assert all(m.gt_status[a] == "ignored" for a in crowd)
+
+
+@pytest.mark.parametrize("iou_type,caps", [("bbox", [1, 5, 10]), ("keypoints", [10])])
+def test_per_image_cap_applied_before_the_engine_keeps_pycocotools_numbers(iou_type, caps):
+    """Only each image's top maxDets[-1] results (stable by score) reach the engine; with many
+    tied scores and twice as many results as the cap, every stat is still pycocotools'."""
+    kp = iou_type == "keypoints"
+    gt = person_set(8, (30, 45), seed=21, keypoints=kp, crowd_fraction=0.1)
+    dets = detections(gt, seed=22, keypoints=kp, score_decimals=1)
+    ours = evaluate(gt, dets, iou_type, max_dets=caps)
+    printed = ours.reference_stats or ours.stats  # what pycocotools' summarize prints (quirk 6)
+    assert_same(printed, reference(gt, dets, iou_type, max_dets=caps).stats)
+    assert any(f"past the per-image cap of {caps[-1]}" in w for w in ours.warnings)
+    ref = reference(gt, dets[::-1], iou_type, max_dets=caps)
+    shuffled = evaluate(gt, dets[::-1], iou_type, max_dets=caps)
+    assert_same(shuffled.reference_stats or shuffled.stats, ref.stats)
+    assert np.array_equal(shuffled.precision, ref.eval["precision"][:, :, 0, :, :])
+
+
+def test_per_image_cap_is_per_category_for_all_categories():
+    """pycocotools caps each (image, category) on its own: a second class must not use up the
+    person class's share of the cap."""
+    gt = person_set(6, (20, 30), seed=31)
+    dets = detections(gt, seed=32, score_decimals=2)
+    gt["categories"].append({"id": 2, "name": "car"})
+    top = max(a["id"] for a in gt["annotations"])
+    gt["annotations"] += [{**a, "id": top + i + 1, "category_id": 2} for i, a in enumerate(gt["annotations"])]
+    dets += [{**d, "category_id": 2, "score": round(1 - d["score"], 2)} for d in dets]
+    caps = [1, 5, 12]
+    ours = evaluate(gt, dets, "bbox", max_dets=caps, category="all")
+    assert_same(ours.reference_stats or ours.stats, reference(gt, dets, "bbox", max_dets=caps).stats)
+
+
+def test_match_marks_results_past_the_cap_ignored():
+    from flypose_data.evaluate import match
+
+    from .reference_matching import pycocotools_matching
+
+    gt = person_set(10, (8, 14), seed=41)
+    dets = detections(gt, seed=42, score_decimals=1)
+    m = match(gt, dets, "bbox", max_dets=[1, 2, 4])
+    assert m.counts() == pycocotools_matching(gt, dets, "bbox", m.max_dets)
+    scored: dict[int, int] = {}
+    for d, st in zip(dets, m.result_status):
+        if st != "ignored":
+            scored[d["image_id"]] = scored.get(d["image_id"], 0) + 1
+    assert max(scored.values()) == 4
+    for i, (st, g) in enumerate(zip(m.result_status, m.result_match)):
+        if st == "tp":
+            assert m.gt_match[g] == i
