@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import secrets
 import shutil
 from collections import Counter
 from dataclasses import dataclass, field
@@ -15,14 +16,16 @@ import orjson
 
 from . import __version__
 from .convert import convert, resolve_layout, write_result
-from .core.built_set import BuiltSet, merged_image_path
+from .core.built_set import BUILD_JOURNAL, BuiltSet, merged_image_path
 from .core.person_set import PersonSet, coco_document
 from .errors import FlyposeError
 from .io import (
     atomic_write_bytes,
     dumps_json,
+    fault_point,
     gc_paused,
     read_json,
+    remove_stray_temp_files,
     sha256_bytes,
     sha256_file,
     thread_map,
@@ -86,10 +89,25 @@ def _fingerprint(spec: SourceSpec, split: SplitSpec, layout: SourceLayout) -> st
     return h.hexdigest()
 
 
-def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict,
+def _read_index(index_path: Path) -> dict:
+    """The conversion cache index; an unreadable one is rebuilt (every source converts again)."""
+    if not index_path.exists():
+        return {}
+    try:
+        index = read_json(index_path)
+    except FlyposeError:
+        return {}
+    return index if isinstance(index, dict) else {}
+
+
+def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict, index_path: Path,
                strict: bool) -> tuple[PersonSet, dict, bool, Path]:
     """The converted set, its accounting summary, whether it was reused (its inputs had not
-    changed) and its resolved images root."""
+    changed) and its resolved images root.
+
+    The index is a journal: an entry is marked pending (and written) before its files are, and
+    completed after them, so a build killed in between converts that source again next time
+    instead of taking the half-updated files for a user's edit."""
     key = f"{spec.name}:{split.split}"
     path = out_dir / "converted" / spec.name / f"{split.split}.json"
     report_path = path.with_name(f"{split.split}.report.json")
@@ -97,6 +115,8 @@ def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict,
     images_root = layout.images_root.resolve()
     fp = _fingerprint(spec, split, layout)
     entry = index.get(key)
+    if isinstance(entry, dict) and entry.get("pending"):
+        entry = None
     if path.exists() and entry is not None:
         if sha256_file(path) != entry["sha256"]:
             raise FlyposeError(
@@ -107,9 +127,12 @@ def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict,
     result = convert(spec.card, split.path, split=split.split, images_root=split.images_root,
                      annotations=split.annotations, strict=strict,
                      point_box_size=spec.point_box_size)
+    index[key] = {"pending": True}
+    write_json(index_path, index, indent=True)
     write_result(result, path, report_path)
     summary = _summary(result.report())
     index[key] = {"fingerprint": fp, "sha256": sha256_file(path), "summary": summary}
+    write_json(index_path, index, indent=True)
     return PersonSet.from_coco(result.coco), summary, False, images_root
 
 
@@ -321,8 +344,9 @@ def _bar(items, progress: bool, desc: str):
 def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images: bool,
            strict: bool, progress: bool) -> BuildResult:
     recipe = load_recipe(recipe_path)
+    finish_interrupted_build(out_dir)
     index_path = out_dir / "converted" / "index.json"
-    index = read_json(index_path) if index_path.exists() else {}
+    index = _read_index(index_path)
 
     uses = Counter(ref for o in recipe.outputs.values() for ref in o.include)
     converted: dict[tuple[str, str], PersonSet] = {}
@@ -337,13 +361,12 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
             bar.set_postfix_str(f"{source}:{split}")
             spec = recipe.sources[source]
             persons, summary, was_reused, roots[(source, split)] = _converted(spec, spec.splits[split], out_dir,
-                                                                              index, strict)
+                                                                              index, index_path, strict)
             (reused if was_reused else fresh).append(f"{source}:{split}")
             ledgers[(source, split)] = FilterLedger()
             converted[(source, split)], counts = apply_filters(persons, spec.filters, ledgers[(source, split)])
             summaries[f"{source}:{split}"] = summary
             filter_counts[f"{source}:{split}"] = counts
-    write_json(index_path, index, indent=True)
 
     # Merge one set at a time, keep its bytes and images, and free what no later set needs.
     payloads, set_images, id_maps, set_roots, stats, counts_out = {}, {}, {}, {}, {}, {}
@@ -378,8 +401,12 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
                 duplicates[n] = sorted(dups)
     _check_leakage(set_images, {n: o.role for n, o in recipe.outputs.items()}, set_roots, hashes)
 
-    # All checks passed: write the sets, the manifest and the stats.
-    set_files = {name: atomic_write_bytes(out_dir / f"{name}.json", data) for name, data in payloads.items()}
+    # All checks passed: write the sets, the manifest and the stats into the staging folder, then
+    # move them into place (_commit): a kill at any point leaves the old build or a finishable move.
+    staging = out_dir / STAGING
+    for name, data in payloads.items():
+        atomic_write_bytes(staging / f"{name}.json", data)
+    set_files = {name: out_dir / f"{name}.json" for name in payloads}
     if link or copy:
         _materialise(out_dir / "images", set_images, set_roots, link=link)
     output_ledgers = {}
@@ -420,9 +447,11 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
                               "rows": id_maps[name]}}
             for name in payloads},
     }
-    manifest_path = write_json(out_dir / "manifest.json", manifest, indent=True)
-    stats_path = write_json(out_dir / "stats.json", {n: {"by_source": rows[:-1], "total": rows[-1]}
-                                                     for n, rows in stats.items()}, indent=True)
+    write_json(staging / "stats.json", {n: {"by_source": rows[:-1], "total": rows[-1]}
+                                        for n, rows in stats.items()}, indent=True)
+    write_json(staging / "manifest.json", manifest, indent=True)
+    _commit(out_dir, [f"{name}.json" for name in payloads] + ["stats.json", "manifest.json"])
+    manifest_path, stats_path = out_dir / "manifest.json", out_dir / "stats.json"
     return BuildResult(out_dir=out_dir, recipe=recipe, set_files=set_files, counts=counts_out,
                        manifest_path=manifest_path, stats_path=stats_path,
                        stats={n: rows[:-1] for n, rows in stats.items()}, summaries=summaries,
@@ -446,14 +475,49 @@ def _materialise(images_dir: Path, set_images: dict[str, list[dict]], roots: dic
             if not src.is_file():
                 continue  # the converter already reported it; nothing to link
             dst.parent.mkdir(parents=True, exist_ok=True)
-            tmp = dst.with_name(f".{dst.name}.tmp")
-            if tmp.exists() or tmp.is_symlink():
-                tmp.unlink()
+            tmp = dst.with_name(f".{dst.name}.{secrets.token_hex(6)}.tmp")  # io.TEMP_NAME: swept if killed
             if link:
                 os.symlink(src, tmp)
             else:
                 shutil.copy2(src, tmp)
             os.replace(tmp, dst)
+            fault_point()
+
+
+STAGING = ".staging"
+
+
+def _commit(out_dir: Path, names: list[str]) -> None:
+    """Move the staged files into `out_dir`, the manifest last, under a journal: once the journal
+    is written the staging folder is complete, and finish_interrupted_build completes the move."""
+    write_json(out_dir / BUILD_JOURNAL, {"files": names})
+    _move_staged(out_dir, names)
+
+
+def _move_staged(out_dir: Path, names: list[str]) -> None:
+    staging = out_dir / STAGING
+    for name in names:
+        if (staging / name).exists():
+            os.replace(staging / name, out_dir / name)
+            fault_point()
+    os.unlink(out_dir / BUILD_JOURNAL)
+    fault_point()
+    shutil.rmtree(staging, ignore_errors=True)
+
+
+def finish_interrupted_build(out_dir: str | Path) -> None:
+    """Make a folder that a killed build left behind one whole build again: finish a move the
+    journal records (the new build), or drop a staging folder that never got a journal (the old
+    build stays), and remove stray temp files of killed writes."""
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        return
+    journal = out_dir / BUILD_JOURNAL
+    if journal.exists():
+        names = read_json(journal).get("files", [])
+        _move_staged(out_dir, [n for n in names if isinstance(n, str) and "/" not in n and not n.startswith(".")])
+    shutil.rmtree(out_dir / STAGING, ignore_errors=True)
+    remove_stray_temp_files(out_dir)
 
 
 def resolve_image(manifest: dict, set_name: str, file_name: str) -> Path:

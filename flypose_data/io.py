@@ -54,11 +54,54 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.replace(tmp, path)
+    except OSError as exc:  # a full disk, a file size limit: name the file, leave nothing behind
+        _remove_quietly(tmp)
+        raise FlyposeError(f"{path}: could not write it ({exc.strerror or exc}); nothing was written there "
+                           "(free some space, or raise the file size limit, and run again)") from None
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        _remove_quietly(tmp)
         raise
+    fault_point()
     return path
+
+
+def _remove_quietly(path: Path) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+TEMP_NAME = re.compile(r"^\..+\.[0-9a-f]{12}\.tmp$")  # atomic_write_bytes' temp files
+
+
+def remove_stray_temp_files(folder: str | os.PathLike) -> int:
+    """Delete the temp files a killed writer left in `folder` and below (links not followed);
+    how many. Only names of atomic_write_bytes' pattern are touched."""
+    removed = 0
+    for dirpath, _dirs, files in os.walk(folder):
+        for name in files:
+            if TEMP_NAME.match(name):
+                _remove_quietly(Path(dirpath, name))
+                removed += 1
+    return removed
+
+
+FAULT_ENV = "FLYPOSE_DATA_FAULT_AFTER_WRITES"
+_writes_done = 0
+
+
+def fault_point() -> None:
+    """A test hook for crash safety: with FLYPOSE_DATA_FAULT_AFTER_WRITES=N in the environment the
+    process ends at once (exit 70, no cleanup, as a kill would leave it) right after its Nth file
+    write or rename. Unset, it does nothing."""
+    global _writes_done
+    limit = os.environ.get(FAULT_ENV)
+    if not limit:
+        return
+    _writes_done += 1
+    if _writes_done >= int(limit):
+        os._exit(70)
 
 
 def thread_map(fn: Any, items: list, progress: bool = False, desc: str = "", workers: int | None = None) -> list:

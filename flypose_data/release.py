@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 import shutil
 import stat
 import tempfile
@@ -32,6 +33,7 @@ from .images import safe_relative
 from .io import (
     atomic_write_bytes,
     dumps_json,
+    fault_point,
     read_json,
     read_text,
     sha256_bytes,
@@ -373,6 +375,7 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
     dist = Path(dist)
     folder = dist / meta.folder
     zip_path = dist / f"{meta.folder}.zip"
+    _finish_interrupted_release(dist, meta.folder)
     if folder.exists() or zip_path.exists():
         raise FlyposeError(f"{folder} already exists: version {meta.version} was built before; bump 'version' "
                            f"in {meta.path} (releases are never overwritten)")
@@ -419,12 +422,33 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
         exts = {Path(n).suffix.lower() for n in sources}
         (stage / "croissant.json").write_bytes(dumps_json(croissant(meta, files, exts), indent=True))
         (stage / "SHA256SUMS").write_bytes(_checksums(stage))
+        fault_point()
         _zip_folder(stage, tmp / f"{meta.folder}.zip")
+        # the two moves that publish: a kill between them is finished by _finish_interrupted_release
         stage.rename(folder)
+        fault_point()
         (tmp / f"{meta.folder}.zip").rename(zip_path)
+        fault_point()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return BuiltRelease(folder=folder, zip_path=zip_path, stats=stats, report=report, warnings=warnings)
+
+
+def _finish_interrupted_release(dist: Path, name: str) -> None:
+    """A release build killed between its two moves left the folder published and the finished zip
+    in its temp folder: move the zip too. Any other temp folder of a killed build is dropped (nothing
+    of it was published)."""
+    if not dist.is_dir():
+        return
+    folder, zip_path = dist / name, dist / f"{name}.zip"
+    own = re.compile(re.escape(f".{name}.") + r"[a-z0-9_]{8}")  # tempfile.mkdtemp's names for this version
+    for tmp in sorted(dist.glob(f".{name}.*")):
+        if not tmp.is_dir() or not own.fullmatch(tmp.name):
+            continue
+        staged_zip = tmp / f"{name}.zip"
+        if folder.is_dir() and not zip_path.exists() and staged_zip.is_file() and not (tmp / name).exists():
+            staged_zip.rename(zip_path)
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _licence_text(meta: ReleaseMeta) -> str:

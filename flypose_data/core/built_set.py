@@ -17,6 +17,15 @@ from ..io import read_json
 from .person_set import PersonSet
 
 MANIFEST = "manifest.json"
+# written by `build` just before it moves its new sets into place, removed just after: while it
+# exists the folder may hold new sets beside the old manifest, and the next build finishes the move
+BUILD_JOURNAL = ".build-journal.json"
+
+
+def refuse_interrupted_build(out_dir: Path) -> None:
+    if (out_dir / BUILD_JOURNAL).exists():
+        raise FlyposeError(f"{out_dir}: a build was killed while it moved its new sets into place; run the same "
+                           "'flypose-data build' again to finish it (nothing is lost)")
 
 
 class ImageLocator(Protocol):
@@ -80,6 +89,7 @@ class BuiltSet:
         self.out_dir = Path(out_dir)
         self.name = name
         manifest_path = self.out_dir / MANIFEST
+        refuse_interrupted_build(self.out_dir)
         if not manifest_path.is_file():
             raise FlyposeError(f"{self.out_dir}: no {MANIFEST}; not a build output folder "
                                "(run 'flypose-data build RECIPE -o OUT_DIR')")
