@@ -20,7 +20,7 @@ from .core.person_set import coco_document
 from .errors import FlyposeError
 from .formats import get_reader
 from .images import RootGuard, decode_many, header_size, safe_relative
-from .io import gc_paused, read_text, write_json
+from .io import gc_paused, read_json, read_text, write_json
 from .ledger import Ledger
 from .source import SourceImage, SourceLayout, SourceObject
 
@@ -177,6 +177,8 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
     reader = get_reader(card.format)
     options = dict(card.reader_options)
     if Path(source).is_file() and not reader.detect(Path(source)):
+        if Path(source).suffix.lower() == ".json":
+            read_json(source)  # a file that does not parse gets its own error, with the position
         raise FlyposeError(f"{source}: not a {card.format} annotation file, which card {card.name!r} reads "
                            f"(see 'flypose-data convert {card.name} --help' for the layout it expects)")
 

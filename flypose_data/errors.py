@@ -13,3 +13,21 @@ class StrictModeError(FlyposeError):
     """Raised by --strict at the first problem a lenient run would only have recorded."""
 
     exit_code = 1
+
+
+class CorruptRelease(FlyposeError):
+    """A release zip that cannot be trusted (damaged, encrypted, an entry twice, a decompression
+    bomb): exit 1, as for a release that fails `release verify`."""
+
+    exit_code = 1
+
+
+def shown(value: object, limit: int = 80) -> str:
+    """A user's value as a message quotes it: a short repr, however large or deeply nested the
+    value (a full repr of a 1000-deep list is a RecursionError, of a huge one a wall of text)."""
+    import reprlib
+
+    r = reprlib.Repr()
+    r.maxlevel, r.maxlist, r.maxdict, r.maxstring, r.maxother = 3, 8, 6, limit, limit
+    text = r.repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

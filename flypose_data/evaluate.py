@@ -49,7 +49,7 @@ from .core.geometry import COCO_SIZE_RANGES, TINY_RANGE, TINY_SIZE_RANGES, area_
 from .core.keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
 from .core.person_set import PersonSet
 from .core.records import finite_numbers
-from .errors import FlyposeError
+from .errors import FlyposeError, shown
 from .io import gc_paused, read_json, read_mapping_file
 
 # pycocotools' area ranges, and TinyPerson's absolute sizes as areas, from core.geometry's table.
@@ -212,19 +212,19 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
             left_out += 1
             continue
         if r.get("image_id") not in image_ids:
-            raise FlyposeError(f"{where}: image_id {r.get('image_id')!r} is not in the ground truth; "
+            raise FlyposeError(f"{where}: image_id {shown(r.get('image_id'))} is not in the ground truth; "
                                "results must use the ground truth's image ids")
         if r.get("category_id", 1) not in cat_ids:
-            raise FlyposeError(f"{where}: category_id {r.get('category_id')!r} is not in the ground truth")
+            raise FlyposeError(f"{where}: category_id {shown(r.get('category_id'))} is not in the ground truth")
         score = r.get("score")
         if not isinstance(score, (int, float)) or isinstance(score, bool) or not math.isfinite(score) or score < 0:
-            raise FlyposeError(f"{where}: score must be a finite number >= 0, got {score!r}")
+            raise FlyposeError(f"{where}: score must be a finite number >= 0, got {shown(score)}")
         if "bbox" in r:
             b = r["bbox"]
             if not isinstance(b, list) or len(b) != 4 or not finite_numbers(b):
-                raise FlyposeError(f"{where}: bbox must be 4 finite numbers [x, y, w, h], got {b!r}")
+                raise FlyposeError(f"{where}: bbox must be 4 finite numbers [x, y, w, h], got {shown(b)}")
             if b[2] < 0 or b[3] < 0:
-                raise FlyposeError(f"{where}: bbox {b!r} has a negative width or height")
+                raise FlyposeError(f"{where}: bbox {shown(b)} has a negative width or height")
         elif iou_type == "bbox":
             raise FlyposeError(f"{where}: a box result needs 'bbox'")
         if iou_type == "keypoints":
@@ -381,8 +381,15 @@ def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
         if bad is not None:
             raise FlyposeError(f"ground truth annotation {bad.get('id')}: keypoints must be {3 * k} numbers; "
                                "run 'flypose-data validate' on the ground truth")
-    with contextlib.redirect_stdout(io.StringIO()):
-        coco_gt = COCO(gt)
+    # the engine needs only image ids (a size a plain COCO file leaves out, or gives as a float,
+    # would stop its loader); a record it still refuses is named by the engine's own words
+    engine_gt = {**gt, "images": [{"id": im["id"]} for im in gt["images"]]}
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            coco_gt = COCO(engine_gt)
+    except (ValueError, TypeError) as exc:
+        raise FlyposeError(f"ground truth: {exc}; run 'flypose-data validate' on it") from None
+    del engine_gt
     n = len(anns)
     id_zero = any(a["id"] == 0 for a in anns)
     return _Loaded(

@@ -149,7 +149,14 @@ def dumps_json(obj: Any, indent: bool = False) -> bytes:
 
 
 def write_json(path: str | os.PathLike, obj: Any, indent: bool = False) -> Path:
-    return atomic_write_bytes(path, dumps_json(obj, indent=indent))
+    try:
+        data = dumps_json(obj, indent=indent)
+    except TypeError as exc:  # orjson writes at most 254 levels of nesting (it reads 1024)
+        if "Recursion" not in str(exc):
+            raise
+        raise FlyposeError(f"{path}: not written: a value in it is nested deeper than JSON writers allow; "
+                           "fix that record in the input first") from None
+    return atomic_write_bytes(path, data)
 
 
 def read_bytes(path: str | os.PathLike) -> bytes:

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import re
 import shutil
 import stat
 import tempfile
 import zipfile
+import zlib
 from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -28,7 +30,7 @@ from .core.built_set import ImageFolder, ImageLocator, require_images
 from .core.geometry import iou_matrix, num_keypoints
 from .core.keypoints import KEYPOINT_NAMES
 from .core.person_set import PersonSet, bin_label, coco_document
-from .errors import FlyposeError
+from .errors import CorruptRelease, FlyposeError
 from .images import safe_relative
 from .io import (
     atomic_write_bytes,
@@ -101,7 +103,10 @@ def load_release(path: str | Path) -> ReleaseMeta:
                 try:
                     alt = float(row["altitude_m"])
                 except ValueError:
-                    raise FlyposeError(f"{csv_path} line {line}: altitude_m {row['altitude_m']!r} is not a number") from None
+                    alt = math.nan
+                if not math.isfinite(alt):
+                    raise FlyposeError(f"{csv_path} line {line}: altitude_m {row['altitude_m']!r} is not a finite "
+                                       "number of metres")
                 attributes[name] = {"collection": row["collection"], "background": row["background"],
                                     "viewpoint": row["viewpoint"], "altitude_m": alt}
     return ReleaseMeta(data=data, path=path, attributes=attributes)
@@ -476,22 +481,55 @@ def opened_release(path: str | Path) -> Iterator[Path]:
         return
     if not zipfile.is_zipfile(path):
         raise FlyposeError(f"{path}: neither a release folder nor a zip")
-    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(path) as zf:
-        root = Path(tmp).resolve()
-        tops = set()
-        for info in zf.infolist():
-            name = info.filename
-            if safe_relative(name) != name.rstrip("/") or "\\" in name:
-                raise FlyposeError(f"{path}: entry {name!r} is absolute or climbs out with '..'; refused")
-            if stat.S_ISLNK(info.external_attr >> 16):
-                raise FlyposeError(f"{path}: entry {name!r} is a symlink; refused")
-            if not (root / name).resolve().is_relative_to(root):
-                raise FlyposeError(f"{path}: entry {name!r} would land outside the extraction folder; refused")
-            tops.add(name.split("/", 1)[0])
-        if len(tops) != 1:
-            raise FlyposeError(f"{path}: a release zip holds one top folder, found {sorted(tops)}")
-        zf.extractall(root)
-        yield root / tops.pop()
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            with zipfile.ZipFile(path) as zf:
+                top = _extract_checked(zf, path, Path(tmp).resolve())
+        except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError) as exc:
+            raise CorruptRelease(f"{path}: the zip is damaged ({exc}); nothing was extracted. "
+                                 "Download or build the release again") from None
+        yield top
+
+
+MAX_RELEASE_BYTES = 16 << 30   # all entries, extracted: far above any FlyPose-104 version
+MAX_ENTRY_RATIO = 200          # uncompressed / compressed, for entries over 1 MiB (JSON deflates ~10x)
+
+
+def _extract_checked(zf: zipfile.ZipFile, path: Path, root: Path) -> Path:
+    """Extract a release zip after checking every entry: a safe relative name, no link, no
+    encryption, no name twice (a reader would see one copy and verify it while another hides),
+    and sizes a release can have (a small zip that inflates to gigabytes is refused unread)."""
+    infos = zf.infolist()
+    seen: set[str] = set()
+    for info in infos:
+        name = info.filename.rstrip("/")
+        if name in seen:
+            raise CorruptRelease(f"{path}: entry {name!r} appears twice; a zip reader shows one copy and hides the "
+                                 "other. Refused")
+        seen.add(name)
+        if info.flag_bits & 0x1:
+            raise CorruptRelease(f"{path}: entry {name!r} is encrypted; a release is never encrypted. Refused")
+        if info.file_size > (1 << 20) and info.file_size > MAX_ENTRY_RATIO * max(info.compress_size, 1):
+            raise CorruptRelease(f"{path}: entry {name!r} inflates {info.compress_size:,} bytes to {info.file_size:,} "
+                                 "(a decompression bomb?); refused, nothing extracted")
+    total = sum(info.file_size for info in infos)
+    if total > MAX_RELEASE_BYTES:
+        raise CorruptRelease(f"{path}: its entries would extract to {total:,} bytes, more than any release; refused")
+    tops = set()
+    for info in infos:
+        name = info.filename
+        if safe_relative(name) != name.rstrip("/") or "\\" in name:
+            raise FlyposeError(f"{path}: entry {name!r} is absolute or climbs out with '..'; refused")
+        if stat.S_ISLNK(info.external_attr >> 16):
+            raise FlyposeError(f"{path}: entry {name!r} is a symlink; refused")
+        if not (root / name).resolve().is_relative_to(root):
+            raise FlyposeError(f"{path}: entry {name!r} would land outside the extraction folder; refused")
+        tops.add(name.split("/", 1)[0])
+    if len(tops) != 1:
+        raise FlyposeError(f"{path}: a release zip holds one top folder, found {sorted(tops)}")
+    for info in infos:  # the declared sizes were checked; zipfile stops each entry at its size
+        zf.extract(info, root)
+    return root / tops.pop()
 
 
 @dataclass
@@ -536,21 +574,54 @@ def verify_release(path: str | Path) -> Verification:
                 problems.append(f"{name}: listed in SHA256SUMS but missing")
             elif sha256_file(folder / name) != digest:
                 problems.append(f"{name}: checksum differs from SHA256SUMS")
+        problems += _croissant_checksums(folder)
         ann = folder / "annotations.json"
         if ann.is_file():
-            coco = read_json(ann)
-            for msg in schema_errors("coco-person", coco)[:10]:
-                problems.append(f"annotations.json schema: {msg}")
-            report = validate(coco, Report("annotations.json"), images=ImageFolder(folder / "images"))
-            if report.errors:
-                problems.append(f"annotations.json: validate found {report.errors} error(s)")
-            if _croissant_available():
-                problems += _check_croissant(folder, coco)
-            else:
-                notes.append("croissant.json not loaded: install mlcroissant (pip install 'flypose-data[release]')")
+            try:  # the checked loader: a record of the wrong type is one problem naming its JSON path
+                coco = PersonSet.from_coco(ann, strict=False).to_coco()
+            except FlyposeError as exc:
+                problems.append(f"annotations.json: {str(exc).removeprefix(str(ann) + ': ')}")
+                coco = None
+            if coco is not None:
+                for msg in schema_errors("coco-person", coco)[:10]:
+                    problems.append(f"annotations.json schema: {msg}")
+                report = validate(coco, Report("annotations.json"), images=ImageFolder(folder / "images"))
+                if report.errors:
+                    problems.append(f"annotations.json: validate found {report.errors} error(s)")
+                if _croissant_available():
+                    problems += _check_croissant(folder, coco)
+                else:
+                    notes.append("croissant.json not loaded: install mlcroissant (pip install 'flypose-data[release]')")
         else:
             problems.append("annotations.json is missing")
     return Verification(problems=problems, files=len(present), report=report, notes=notes)
+
+
+def _croissant_checksums(folder: Path) -> list[str]:
+    """Every sha256 croissant.json records must be that of its file: a file edited and
+    SHA256SUMS regenerated still differs from the Croissant metadata."""
+    path = folder / "croissant.json"
+    if not path.is_file():
+        return []
+    try:
+        doc = read_json(path)
+    except FlyposeError as exc:
+        return [f"croissant.json: {exc}"]
+    entries = doc.get("distribution") if isinstance(doc, dict) else None
+    if not isinstance(entries, list):
+        return ["croissant.json: no 'distribution' list"]
+    problems = []
+    for entry in entries:
+        if not isinstance(entry, dict) or "sha256" not in entry:
+            continue
+        name = entry.get("contentUrl")
+        if not isinstance(name, str) or safe_relative(name) != name:
+            problems.append(f"croissant.json: file object {entry.get('@id')!r} has an unsafe contentUrl {name!r}")
+        elif not (folder / name).is_file():
+            problems.append(f"croissant.json: lists {name}, which is missing")
+        elif sha256_file(folder / name) != entry["sha256"]:
+            problems.append(f"{name}: checksum differs from the one croissant.json records")
+    return problems
 
 
 def _croissant_available() -> bool:
@@ -589,7 +660,7 @@ def diff_releases(old: str | Path, new: str | Path) -> dict[str, Any]:
         sums = _read_sums(folder, problems)
         if problems:
             raise FlyposeError(f"{folder}: {problems[0]}; run 'flypose-data release verify' on it")
-        return read_json(folder / "annotations.json"), sums
+        return PersonSet.from_coco(folder / "annotations.json").to_coco(), sums  # checked: one line per bad record
 
     with opened_release(old) as a_dir, opened_release(new) as b_dir:
         (a, a_sums), (b, b_sums) = load(a_dir), load(b_dir)
@@ -601,7 +672,8 @@ def diff_releases(old: str | Path, new: str | Path) -> dict[str, Any]:
         "images_changed": sorted(n for n in set(a_imgs) & set(b_imgs)
                                  if a_sums.get(f"images/{n}") != b_sums.get(f"images/{n}")
                                  or _release_attributes(a_imgs[n]) != _release_attributes(b_imgs[n])
-                                 or (a_imgs[n]["width"], a_imgs[n]["height"]) != (b_imgs[n]["width"], b_imgs[n]["height"])),
+                                 or (a_imgs[n].get("width"), a_imgs[n].get("height"))
+                                 != (b_imgs[n].get("width"), b_imgs[n].get("height"))),
         "annotations_added": [], "annotations_removed": [], "annotations_changed": [],
     }
 

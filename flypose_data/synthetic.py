@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .keypoints import NUM_KEYPOINTS, PERSON_CATEGORY
+from .keypoints import NUM_KEYPOINTS, person_category
 
 
 def person_set(n_images: int, persons_per_image: float | tuple[int, int], *, seed: int = 0,
@@ -44,7 +44,7 @@ def person_set(n_images: int, persons_per_image: float | tuple[int, int], *, see
                 a["keypoints"] = kp
                 a["num_keypoints"] = int((v > 0).sum())
             anns.append(a)
-    return {"info": {"description": "flypose-data synthetic set"}, "categories": [PERSON_CATEGORY],
+    return {"info": {"description": "flypose-data synthetic set"}, "categories": [person_category()],
             "images": images, "annotations": anns}
 
 

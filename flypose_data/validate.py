@@ -17,7 +17,7 @@ from .core.built_set import ImageLocator, locate_images
 from .core.geometry import clip_xywh, iou_pairs, num_keypoints
 from .core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
 from .core.person_set import PersonSet
-from .core.records import annotation_problem, image_problem, is_number
+from .core.records import annotation_problem, category_problem, image_problem, is_number
 from .errors import FlyposeError
 from .images import decode_check, header_size
 from .io import check_outputs, gc_paused, loads_json, write_json
@@ -104,8 +104,16 @@ def _schema_messages(kind: str, record: Any) -> str:
     """The schema's own words for one bad record (run only on records the fast check rejected)."""
     doc = {"images": [record] if kind == "images" else [], "annotations": [record] if kind == "annotations" else [],
            "categories": [{"id": 1, "name": "person"}]}
-    errs = schema_errors("coco-person", doc)
-    return "; ".join(e.split(": ", 1)[-1] if ": " in e else e for e in errs[:3]) or "does not match the schema"
+    try:
+        errs = schema_errors("coco-person", doc)
+    except RecursionError:
+        return "a value is nested too deeply to check"
+    # the schema's words quote the value: never print a huge one whole
+    return "; ".join(_short(e.split(": ", 1)[-1] if ": " in e else e) for e in errs[:3]) or "does not match the schema"
+
+
+def _short(text: str, limit: int = 200) -> str:
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text):,} characters)"
 
 
 def _well_formed(kind: str, records: list, ok, report: Report) -> list[dict]:
@@ -167,7 +175,8 @@ def validate(data: Any, report: Report, images_root: str | Path | None = None, m
     images_ok = _well_formed("images", data["images"], lambda r: image_problem(r) is None, report)
     anns_ok = _well_formed("annotations", data["annotations"], lambda r: annotation_problem(r) is None, report)
     # Every well-formed record goes into the set, dangling and duplicated ids too: they are findings.
-    persons = PersonSet(images_ok, anns_ok, data, source=report.source, strict=False)
+    header = {**data, "categories": [c for c in data["categories"] if category_problem(c) is None]}
+    persons = PersonSet(images_ok, anns_ok, header, source=report.source, strict=False)
 
     pose = _check_categories(data["categories"], report) or any("keypoints" in a for a in anns_ok)
     _check_ids(persons, data["categories"], report)
@@ -186,8 +195,8 @@ def _check_categories(categories: list, report: Report) -> bool:
     """True when the file declares keypoints (a pose set)."""
     pose = False
     for c in categories:
-        if not isinstance(c, dict) or "keypoints" not in c:
-            continue
+        if not isinstance(c, dict) or "keypoints" not in c or category_problem(c) is not None:
+            continue  # a malformed category is a schema.violation already
         pose = True
         if list(c.get("keypoints") or []) != list(KEYPOINT_NAMES):
             report.add("category.keypoints", f"category {c.get('id')}: keypoints must be the 17 COCO names in COCO order")
@@ -206,7 +215,7 @@ def _check_ids(persons: PersonSet, categories: list, report: Report) -> None:
                 kw = {"image_id": r["id"]} if code == "id.duplicate_image" else {"annotation_id": r["id"], "image_id": r["image_id"]}
                 report.add(code, f"id {r['id']} is used more than once", **kw)
             seen.add(r["id"])
-    cat_ids = {c.get("id") for c in categories if isinstance(c, dict)}
+    cat_ids = {c["id"] for c in categories if category_problem(c) is None}
     for i in np.flatnonzero(persons.image_index < 0).tolist():
         a = anns[i]
         report.add("ann.dangling_image", f"image_id {a['image_id']} is not in images[]",
@@ -376,11 +385,12 @@ FIXES = ("num_keypoints recomputed", "area recomputed as w*h", "v=0 coordinates 
 
 def fix(data: dict) -> tuple[dict, dict[str, int]]:
     """Only the safe, listed repairs, on a copy. Returns the fixed data and a count per repair."""
-    by_id = {im["id"]: im for im in data.get("images", []) if isinstance(im, dict)}
+    # only well-formed records are repaired; the others are findings and are written as they are
+    by_id = {im["id"]: im for im in data.get("images", []) if image_problem(im) is None}
     changed = Counter()
     anns = []
     for a in data.get("annotations", []):
-        if not isinstance(a, dict):
+        if annotation_problem(a, require_area=False) is not None:
             anns.append(a)
             continue
         a = dict(a)

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 __all__ = ["KEYPOINT_NAMES", "NUM_KEYPOINTS", "SKELETON", "FLIP_PAIRS", "OKS_SIGMAS", "FACE_KEYPOINTS",
-           "BODY_KEYPOINTS", "PERSON_CATEGORY", "flip_permutation"]
+           "BODY_KEYPOINTS", "PERSON_CATEGORY", "flip_permutation",
+           "person_category"]
 
 KEYPOINT_NAMES: tuple[str, ...] = (
     "nose", "left_eye", "right_eye", "left_ear", "right_ear",
@@ -42,6 +43,12 @@ PERSON_CATEGORY: dict = {
     "keypoints": list(KEYPOINT_NAMES),
     "skeleton": [list(p) for p in SKELETON],
 }
+
+
+def person_category() -> dict:
+    """A fresh copy of PERSON_CATEGORY for a document that will be written or changed: a shared
+    dict put in one document would carry any edit of it into every later one."""
+    return {**PERSON_CATEGORY, "keypoints": list(KEYPOINT_NAMES), "skeleton": [list(p) for p in SKELETON]}
 
 
 def flip_permutation() -> list[int]:

@@ -21,8 +21,10 @@ import numpy as np
 from ..errors import FlyposeError
 from ..io import gc_paused, read_coco_json, write_json
 from .geometry import AREA_RULE
-from .keypoints import NUM_KEYPOINTS, PERSON_CATEGORY
-from .records import annotation_problem, image_problem
+from .keypoints import NUM_KEYPOINTS, PERSON_CATEGORY, person_category
+from .records import annotation_problem, category_problem, image_problem
+
+_NO_ATTRIBUTES: dict = {}
 
 # Image attributes every table has a column for (None where a source does not know them).
 IMAGE_ATTRIBUTES = ("source", "split", "modality", "altitude_m", "gimbal_pitch_deg", "time_of_day")
@@ -37,7 +39,7 @@ def coco_document(images: list[dict], annotations: list[dict], info: dict | None
     info = dict(info or {})
     if isinstance(info.get("flypose"), dict):
         info["flypose"] = {"area_rule": AREA_RULE, **info["flypose"]}
-    return {"info": info, "licenses": list(licenses or []), "categories": [PERSON_CATEGORY],
+    return {"info": info, "licenses": list(licenses or []), "categories": [person_category()],
             "images": images, "annotations": annotations}
 
 
@@ -158,10 +160,24 @@ class PersonSet:
             if not (np.isfinite(self.boxes).all() and np.isfinite(self.areas).all()
                     and np.isin(self.iscrowd, (0, 1)).all() and not (self.image_sizes < 1).any()):
                 raise ValueError
+            # fields only some readers use are checked here too, so no later layer meets a wrong type
+            if not (set(map(type, map(dict.get, images, repeat("attributes"), repeat(_NO_ATTRIBUTES)))) <= {dict}
+                    and set(map(type, map(dict.get, anns, repeat("attributes"), repeat(_NO_ATTRIBUTES)))) <= {dict}):
+                raise TypeError
+            counts = [a["num_keypoints"] for a in anns if "num_keypoints" in a]
+            if not set(map(type, counts)) <= {int} or (counts and min(counts) < 0):
+                raise ValueError
+            kp_lists = [anns[i]["keypoints"] for i in kp_rows]
+            if not (set(map(type, kp_lists)) <= {list}
+                    and set(map(type, chain.from_iterable(kp_lists))) <= {int, float, bool}):
+                raise TypeError
+            if kp_lists and not np.isfinite(np.fromiter(chain.from_iterable(kp_lists), np.float64)).all():
+                raise ValueError
         except (KeyError, TypeError, ValueError, OverflowError):
             self._raise_first_bad_record()
             raise
-        full = [i for i in kp_rows if type(anns[i]["keypoints"]) is list and len(anns[i]["keypoints"]) == 3 * NUM_KEYPOINTS]
+        self._check_categories()
+        full = [i for i in kp_rows if len(anns[i]["keypoints"]) == 3 * NUM_KEYPOINTS]
         if strict and len(full) != len(kp_rows):
             self._raise_first_bad_record()
         # strict=False (validate): a keypoint list of another length counts as no keypoints
@@ -188,6 +204,17 @@ class PersonSet:
             if problem:
                 raise FlyposeError(f"{self.source}: annotations[{i}]: {problem}; fix the record "
                                    "('flypose-data validate' lists every bad one)")
+
+    def _check_categories(self) -> None:
+        cats = self.header.get("categories")
+        if cats is None:
+            return
+        if type(cats) is not list:
+            raise FlyposeError(f"{self.source}: categories: expected a list of category objects")
+        for i, c in enumerate(cats):
+            problem = category_problem(c)
+            if problem:
+                raise FlyposeError(f"{self.source}: categories[{i}]: {problem}; fix the record")
 
     def _check_ids(self) -> None:
         for what, ids in (("images", self.image_ids), ("annotations", self.annotation_ids)):

@@ -89,3 +89,22 @@ def annotation_problem(a: Any, require_area: bool = True) -> str | None:
     if type(a.get("attributes", {})) is not dict:
         return "attributes: expected an object"
     return None
+
+
+def category_problem(c: Any) -> str | None:
+    """What is wrong with one category record, or None."""
+    if type(c) is not dict:
+        return "expected an object"
+    problem = id_problem("id", c.get("id"))
+    if problem:
+        return problem
+    if "name" in c and type(c["name"]) is not str:
+        return "name: expected a string"
+    k = c.get("keypoints")
+    if k is not None and (type(k) is not list or not all(type(n) is str for n in k)):
+        return "keypoints: expected a list of keypoint names"
+    sk = c.get("skeleton")
+    if sk is not None and (type(sk) is not list or not all(
+            type(e) is list and len(e) == 2 and all(is_int(v) for v in e) for e in sk)):
+        return "skeleton: expected a list of [i, j] keypoint index pairs"
+    return None

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from ..core.keypoints import KEYPOINT_NAMES
 from ..core.records import finite_numbers, id_problem
+from ..errors import FlyposeError, shown
 from ..io import read_coco_json, read_json
 from ..ledger import Ledger
 from ..source import SourceImage, SourceLayout, SourceObject
@@ -53,14 +54,17 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
 def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
     rel = ann_path.name
     data = read_coco_json(ann_path)
-    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
-        ledger.image_problem(rel, "not_a_coco_file", "expected a json object with an 'images' list")
-        return
-    anns = data.get("annotations")
-    if anns is None:
+    anns = data.get("annotations") if isinstance(data, dict) else None
+    if anns is None and isinstance(data, dict):
         anns = data.get("annotation", [])  # HIT-UAV normal_json
+    # a file whose lists are not lists is unusable as a whole: one line, exit 2 (not a ledger entry)
+    if not isinstance(data, dict) or not isinstance(data.get("images"), list):
+        raise FlyposeError(f"{ann_path}: not a COCO file (expected an object with an 'images' list)")
+    for key, value in (("annotations", anns), ("categories", data.get("categories", []))):
+        if not isinstance(value, list):
+            raise FlyposeError(f"{ann_path}: '{key}' must be a list, found {type(value).__name__}")
     categories = {c.get("id"): str(c.get("name")) for c in data.get("categories", [])
-                  if isinstance(c, dict)}
+                  if isinstance(c, dict) and not isinstance(c.get("id"), (list, dict))}
 
     images: dict = {}
     for n, img in enumerate(data["images"]):
@@ -105,19 +109,19 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
         image = images.get(ann.get("image_id"))
         if image is None:
             ledger.drop(rel, "annotation_without_image", source_id=aid,
-                        detail=f"image_id {ann.get('image_id')!r} is not in images[]")
+                        detail=f"image_id {shown(ann.get('image_id'))} is not in images[]")
             continue
         cat = ann.get("category_id")
         if cat not in categories:
             ledger.drop(rel, "unknown_category", source_id=aid,
-                        detail=f"category_id {cat!r} is not in categories[]")
+                        detail=f"category_id {shown(cat)} is not in categories[]")
             continue
         bbox = ann.get("bbox")
         if not _valid_box(bbox):
-            ledger.drop(rel, "invalid_bbox", source_id=aid, detail=f"bbox {bbox!r}")
+            ledger.drop(rel, "invalid_bbox", source_id=aid, detail=f"bbox {shown(bbox)}")
             continue
         if bbox[2] < 0 or bbox[3] < 0:
-            ledger.drop(rel, "negative_size", source_id=aid, detail=f"bbox {bbox!r}")
+            ledger.drop(rel, "negative_size", source_id=aid, detail=f"bbox {shown(bbox)}")
             continue
         kpts = ann.get("keypoints")
         if kpts is not None:
