@@ -360,9 +360,22 @@ def load_preset(name_or_file: str | Path, seed: int | None = None) -> A.Compose:
         try:
             transforms.append(cls(**(kwargs or {})))
         except (TypeError, ValueError) as exc:
-            raise FlyposeError(f"{name_or_file}: transforms[{i}] {name}: {exc}") from None
+            raise FlyposeError(f"{name_or_file}: transforms[{i}] {name}: {error_line(exc)}") from None
     return A.Compose(transforms, bbox_params=bbox_params(), keypoint_params=keypoint_params(), seed=seed,
                      save_applied_params=True)
+
+
+def error_line(exc: Exception) -> str:
+    """An albumentations error on one line: its parameter checks raise pydantic errors that span
+    many lines with links; each becomes 'field: message'."""
+    cause = exc.__cause__ if getattr(exc.__cause__, "errors", None) else exc  # albumentations wraps pydantic's
+    errors = getattr(cause, "errors", None)
+    if callable(errors):
+        try:
+            return "; ".join(f"{'.'.join(map(str, e.get('loc', ())))}: {e.get('msg')}" for e in errors())
+        except Exception:  # not a pydantic error after all
+            pass
+    return " ".join(str(exc).split())
 
 
 # ---------------------------------------------------------------- COCO annotations in and out

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
+from typing import Iterator
 
 import imagesize
 
@@ -91,7 +93,56 @@ def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
 
 
 def decode_many(paths: list[Path]) -> list[tuple[tuple[int, int] | None, str | None]]:
-    """decode_check over all cores (OpenCV releases the GIL while decoding)."""
+    """decode_check over all cores (OpenCV releases the GIL while decoding).
+
+    libjpeg and libpng print their warnings straight to the process's stderr ("Corrupt JPEG data:
+    premature end of data segment"), and a JPEG they warn about may still decode. Their output is
+    captured instead; when there was any, the files that decoded are decoded again one by one, so
+    each warning becomes a problem of its own file and nothing reaches the terminal.
+    """
     from .io import thread_map
 
-    return thread_map(decode_check, paths)
+    with decoder_output() as chatter:
+        results = thread_map(decode_check, paths)
+    if chatter and chatter[0].strip():
+        results = [checked_quietly(path) if problem is None else (size, problem)
+                   for path, (size, problem) in zip(paths, results)]
+    return results
+
+
+def checked_quietly(path: Path) -> tuple[tuple[int, int] | None, str | None]:
+    """decode_check of one file, with what the decoder printed made its problem."""
+    with decoder_output() as chatter:
+        size, problem = decode_check(path)
+    said = " ".join(chatter[0].split())
+    if problem is None and said:
+        problem = f"image_corrupt: the decoder warned: {said[:200]}"
+    return size, problem
+
+
+@contextmanager
+def decoder_output() -> Iterator[list[str]]:
+    """Capture what C libraries write to file descriptor 2 while the block runs (OpenCV's own log
+    is silenced too); the text is in the yielded list after the block."""
+    import sys
+    import tempfile
+
+    import cv2
+
+    out: list[str] = []
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with tempfile.TemporaryFile() as tmp:
+            os.dup2(tmp.fileno(), 2)
+            try:
+                yield out
+            finally:
+                os.dup2(saved, 2)
+                tmp.seek(0)
+                out.append(tmp.read().decode("utf-8", "replace"))
+    finally:
+        os.close(saved)
+        cv2.utils.logging.setLogLevel(level)

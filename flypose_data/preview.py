@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .augment import TopDownAffine, apply_to_annotations, load_preset
+from .augment import TopDownAffine, apply_to_annotations, error_line, load_preset
 from .core.built_set import load_with_images, read_image
 from .errors import FlyposeError
 from .render import draw_annotations, fit_tile, grid, label, write_png
@@ -40,12 +40,12 @@ def preview(dataset: str | Path, images_root: str | Path | None = None, preset: 
             for a in anns:
                 if a.get("iscrowd") or len(tiles) >= 2 * n:
                     continue
-                plain = apply_to_annotations(plain_crop, img, [a])
-                after = apply_to_annotations(transform, img, [a])
+                plain = _applied(plain_crop, img, [a], preset, im.file_name)
+                after = _applied(transform, img, [a], preset, im.file_name)
                 tiles.append(label(fit_tile(draw_annotations(plain.image, plain.annotations), POSE_TILE), "before"))
                 tiles.append(label(fit_tile(draw_annotations(after.image, after.annotations), POSE_TILE), "after"))
         else:
-            after = apply_to_annotations(transform, img, anns)
+            after = _applied(transform, img, anns, preset, im.file_name)
             # lines thick enough to survive the shrink into a tile
             t = max(1, round(max(img.shape[1] / DETECTION_TILE[0], img.shape[0] / DETECTION_TILE[1])))
             tiles.append(label(fit_tile(draw_annotations(img, anns, t), DETECTION_TILE), "before"))
@@ -55,6 +55,16 @@ def preview(dataset: str | Path, images_root: str | Path | None = None, preset: 
     if not tiles:
         raise FlyposeError(f"{dataset}: no annotated images to preview")
     return grid(tiles[: 2 * n], columns=8 if per_person else 4)
+
+
+def _applied(transform, img: np.ndarray, anns: list[dict], preset: str | Path, file_name: str):
+    """apply_to_annotations, with a transform that cannot apply to this image (a crop larger
+    than it) one line naming the preset and the image."""
+    try:
+        return apply_to_annotations(transform, img, anns)
+    except Exception as exc:  # albumentations' own errors (CropSizeError) derive from Exception only
+        raise FlyposeError(f"--preset {preset}: cannot be applied to {file_name} ({img.shape[1]}x{img.shape[0]}): "
+                           f"{error_line(exc)}") from exc  # --debug shows the transform's own error
 
 
 def _plain_crop(size: tuple[int, int]):

@@ -19,7 +19,7 @@ from .core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, SKELETON
 from .core.person_set import PersonSet
 from .core.records import annotation_problem, category_problem, image_problem, is_number
 from .errors import FlyposeError
-from .images import decode_check, header_size
+from .images import checked_quietly, header_size
 from .io import check_outputs, gc_paused, loads_json, write_json
 from .schema import schema_errors
 
@@ -368,7 +368,7 @@ def _check_image_files(persons: PersonSet, images: ImageLocator, report: Report)
             continue
         size = header_size(path)
         if size is None:  # no header a reader knows: a full decode says whether it is an image at all
-            size, problem = decode_check(path)
+            size, problem = checked_quietly(path)
             if size is None or problem:
                 report.add("image.unreadable", f"{path}: {problem or 'no readable image header'}", image_id=im["id"])
                 continue

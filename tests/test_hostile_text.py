@@ -163,3 +163,59 @@ def test_max_dets_out_of_range_is_a_clear_error(tmp_path):
     res = CliRunner().invoke(main, ["eval", str(tmp_path / "gt.json"), str(tmp_path / "r.json"),
                                     "--max-dets", "1,10,18446744073709551616"])
     assert res.exit_code == 2 and "a cap must be at most" in res.output and "Traceback" not in res.output
+
+
+def test_decoder_chatter_never_reaches_the_terminal_and_names_its_file(tmp_path, visdrone_split):
+    """libjpeg and libpng print to the process's stderr; a JPEG they warn about still decodes. Run
+    as a real process (fd 2 is the terminal's): nothing of theirs is printed, and each damaged file
+    is a report entry of its own."""
+    import json
+    import subprocess
+    import sys
+
+    import cv2
+    import numpy as np
+
+    images = sorted((visdrone_split / "images").glob("*.jpg"))
+    rng = np.random.default_rng(0)
+    noisy = (rng.random((1080, 1920, 3)) * 255).astype(np.uint8)
+    data = bytearray(cv2.imencode(".jpg", noisy)[1].tobytes())
+    data[len(data) // 2] ^= 0xFF  # a flipped byte mid-stream: decodes, with libjpeg's warning
+    data[len(data) // 2 + 5:len(data) // 2 + 7] = b"\xff\xd0"
+    images[0].write_bytes(bytes(data))
+    png = cv2.imencode(".png", noisy)[1].tobytes()
+    images[1].write_bytes(png[:len(png) // 2])  # a truncated image under a .jpg name: libpng errors
+    out = tmp_path / "out.json"
+    res = subprocess.run([sys.executable, "-c", "from flypose_data.cli import main; main()", "convert",
+                          "visdrone", str(visdrone_split), "-o", str(out), "--verify-images"],
+                         capture_output=True, text=True, stdin=subprocess.DEVNULL)
+    assert res.returncode == 0, res.stderr
+    assert "Corrupt JPEG" not in res.stderr + res.stdout and "libpng" not in res.stderr + res.stdout
+    assert "WARN" not in res.stderr
+    report = json.loads(out.with_name("out.report.json").read_text())
+    of = {name: [json.dumps(p) for p in report["image_problems"] if name in json.dumps(p)]
+          for name in (images[0].name, images[1].name)}
+    assert any("the decoder warned: Corrupt JPEG data" in p for p in of[images[0].name]), report["image_problems"]
+    assert any("image_unreadable" in p or "image_truncated" in p for p in of[images[1].name]), report["image_problems"]
+    assert not any("warned" in p for p in of[images[1].name])  # each warning is its own file's
+
+
+@pytest.mark.parametrize("transform,message", [
+    ("RandomCrop: {height: 5000, width: 5000}", r"cannot be applied to visdrone/train/\S+ \(320x240\): Crop size"),
+    ("Resize: {height: -3, width: 0}", r"transforms\[0\] Resize: height: Input should be greater than or equal to 1; "
+                                        r"width: Input should be"),
+    ("Blur: {blur_limit: x}", r"transforms\[0\] Blur: .*blur_limit\.int: Input should be a valid integer"),
+])
+def test_augment_preset_that_cannot_apply_is_one_line(tmp_path, transform, message):
+    import re
+
+    from flypose_data.build import build
+
+    built = build(REPO / "recipes/sample.yaml", tmp_path / "b")
+    preset = tmp_path / "p.yaml"
+    preset.write_text(f"transforms:\n  - {transform}\n")
+    res = CliRunner().invoke(main, ["augment-preview", str(built.set_files["train"]), "--preset", str(preset),
+                                    "-n", "2", "-o", str(tmp_path / "p.png")])
+    assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1, res.output
+    assert re.search(message, res.output), res.output
+    assert not (tmp_path / "p.png").exists()
