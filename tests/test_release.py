@@ -203,3 +203,102 @@ def test_the_readme_release_example_runs_end_to_end(tmp_path):
     assert res.exit_code == 0, res.output
     d = json.loads((tmp_path / "d.json").read_text())
     assert len(d["annotations_changed"]) == 1 and not d["annotations_added"] and not d["images_changed"]
+
+
+# ---------------------------------------------------------------- damaged and hostile zips (issue 16)
+
+
+@pytest.fixture
+def small_release(tmp_path):
+    fx = make_fixture(tmp_path / "src", n_images=5, n_persons=6)
+    meta = yaml.safe_load(fx["release"].read_text())
+    meta.pop("expected", None)  # a small stand-in, not the published counts
+    fx["release"].write_text(yaml.safe_dump(meta, sort_keys=False))
+    return build_release(fx["release"], fx["annotations"], fx["images"], tmp_path / "dist")
+
+
+def _rezip(src: zipfile.ZipFile, out, extra=()) -> None:
+    import warnings
+
+    with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as zf, warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # zipfile warns about the duplicate name we add on purpose
+        for info in src.infolist():
+            zf.writestr(info, src.read(info))
+        for name, data in extra:
+            zf.writestr(name, data)
+
+
+def _verify_cli(path):
+    return CliRunner().invoke(main, ["release", "verify", str(path)])
+
+
+def test_zip_with_a_flipped_byte_is_corrupt_exit_1(small_release, tmp_path):
+    data = bytearray(small_release.zip_path.read_bytes())
+    with zipfile.ZipFile(small_release.zip_path) as zf:
+        info = zf.getinfo(f"{small_release.folder.name}/annotations.json")
+    start = info.header_offset + 30 + len(info.filename.encode()) + len(info.extra)
+    data[start + info.compress_size // 2] ^= 0xFF  # inside the deflated data
+    bad = tmp_path / "flipped.zip"
+    bad.write_bytes(bytes(data))
+    res = _verify_cli(bad)
+    assert res.exit_code == 1 and "the zip is damaged" in res.output and "nothing was extracted" in res.output
+    assert "Traceback" not in res.output and len(res.output.strip().splitlines()) == 1
+
+
+def test_zip_with_an_encrypted_entry_is_refused(small_release, tmp_path):
+    data = bytearray(small_release.zip_path.read_bytes())
+    pos = data.find(b"PK\x01\x02")  # the first central directory record: set 'encrypted'
+    data[pos + 8] |= 0x01
+    bad = tmp_path / "encrypted.zip"
+    bad.write_bytes(bytes(data))
+    res = _verify_cli(bad)
+    assert res.exit_code == 1 and "is encrypted" in res.output, res.output
+
+
+def test_zip_bomb_entry_is_refused_before_extraction(small_release, tmp_path):
+    bad = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(small_release.zip_path) as src:
+        _rezip(src, bad, [(f"{small_release.folder.name}/images/zeros.jpg", b"\0" * (5 << 20))])
+    assert bad.stat().st_size < small_release.zip_path.stat().st_size + (64 << 10)
+    res = _verify_cli(bad)
+    assert res.exit_code == 1 and "a decompression bomb" in res.output, res.output
+
+
+def test_zip_with_a_name_twice_does_not_verify(small_release, tmp_path):
+    """A reader would check one copy while another, tampered one hides behind the same name."""
+    name = f"{small_release.folder.name}/annotations.json"
+    bad = tmp_path / "twice.zip"
+    with zipfile.ZipFile(small_release.zip_path) as src:
+        _rezip(src, bad, [(name, b'{"images": [], "annotations": []}')])
+    res = _verify_cli(bad)
+    assert res.exit_code == 1 and f"entry '{name}' appears twice" in res.output, res.output
+
+
+def test_croissant_checksums_are_verified_too(small_release, tmp_path):
+    """Editing annotations.json and regenerating SHA256SUMS must not pass while croissant.json
+    still records the old hash."""
+    import hashlib
+
+    folder = tmp_path / "edited"
+    shutil.copytree(small_release.folder, folder)
+    ann = folder / "annotations.json"
+    coco = json.loads(ann.read_text())
+    coco["annotations"][0]["bbox"][0] += 1
+    ann.write_text(json.dumps(coco))
+    sums = [f"{hashlib.sha256(p.read_bytes()).hexdigest()}  {p.relative_to(folder).as_posix()}\n"
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "SHA256SUMS"]
+    (folder / "SHA256SUMS").write_text("".join(sums))
+    v = verify_release(folder)
+    assert not v.ok and "annotations.json: checksum differs from the one croissant.json records" in v.problems
+    assert not any("SHA256SUMS" in p for p in v.problems)
+
+
+@pytest.mark.parametrize("altitude", ["nan", "inf", "-inf", "high"])
+def test_non_finite_altitude_is_refused(fixture, altitude):
+    csv_path = fixture["release"].parent / "images.csv"
+    lines = csv_path.read_text().splitlines()
+    first = lines[1].rsplit(",", 1)[0]
+    lines[1] = f"{first},{altitude}"
+    csv_path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FlyposeError, match=rf"images\.csv line 2: altitude_m '{altitude}' is not a finite number"):
+        load_release(fixture["release"])
