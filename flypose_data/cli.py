@@ -379,6 +379,61 @@ def report_cmd(data, set_name, images_root, findings, eval_json, output):
     click.echo(f"wrote {write_report(target, output, images_root=images_root, findings=findings, eval_json=eval_json)}")
 
 
+@main.group("train")
+def train_group() -> None:
+    """Train the paper's models on built sets (needs the [train] extra: torch, transformers)."""
+
+
+@train_group.command("detector")
+@click.argument("config", type=click.Path(path_type=Path))
+@click.option("--resume", is_flag=True, help="Continue the run in the config's output folder from checkpoints/last.")
+def train_detector_cmd(config, resume):
+    """RT-DETRv2 (GIoU or NWD loss) on a build's train set, evaluated per epoch on its test sets."""
+    from .train import require_train_extra
+
+    require_train_extra()
+    from .train.detector import train_detector
+
+    res = train_detector(config, resume=resume, progress=sys.stderr.isatty())
+    click.echo(f"trained {res.steps} steps over {res.epochs} epoch(s); log {res.log}")
+    for t in res.tables:
+        click.echo(f"table {t}")
+    if res.best_ap is not None:
+        click.echo(f"best weighted AP {res.best_ap:.4f}: {res.output / 'checkpoints' / 'best'}")
+
+
+@main.group("export")
+def export_group() -> None:
+    """A built set in the formats other trainers read."""
+
+
+@export_group.command("yolo")
+@click.argument("dataset", type=click.Path(path_type=Path))
+@click.option("--images-root", type=click.Path(path_type=Path), help="Not needed for a built set's file.")
+@click.option("--dont-care", type=click.Choice(["fill", "list"]), default="fill", show_default=True,
+              help="fill: don't-care regions filled in copies of their images; list: listed in dont_care.json.")
+@click.option("--copy", is_flag=True, help="Copy the images instead of linking them.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
+def export_yolo_cmd(dataset, images_root, dont_care, copy, output):
+    """images/ (links), labels/ (class 0, normalised cx cy w h), images.txt, data.yaml."""
+    from .export import export_yolo
+    from .io import check_outputs
+
+    check_outputs({"-o": output}, {"DATASET": dataset})
+    click.echo(export_yolo(dataset, output, images_root=images_root, dont_care=dont_care, copy=copy).summary())
+
+
+@export_group.command("rtdetr-config")
+@click.argument("train_set", type=click.Path(path_type=Path))
+@click.option("--val", "val_set", type=click.Path(path_type=Path), help="A built set to validate on.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
+def export_rtdetr_cmd(train_set, val_set, output):
+    """The official RT-DETRv2 repository's dataset yaml over built sets (num_classes 1)."""
+    from .export import export_rtdetr_config
+
+    click.echo(f"wrote {export_rtdetr_config(train_set, output, val=val_set)}")
+
+
 @main.group("release")
 def release_group() -> None:
     """Build, verify and diff FlyPose-104 releases."""

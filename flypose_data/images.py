@@ -146,3 +146,20 @@ def decoder_output() -> Iterator[list[str]]:
     finally:
         os.close(saved)
         cv2.utils.logging.setLogLevel(level)
+
+
+def fill_dont_care(img: np.ndarray, boxes: list[list[float]]) -> np.ndarray:
+    """The image with every don't-care box filled with the image's mean colour (a copy)."""
+    import numpy as np
+
+    if not boxes:
+        return img
+    out = img.copy()
+    mean = img.reshape(-1, img.shape[2]).mean(0).round().astype(img.dtype)
+    h, w = img.shape[:2]
+    for x, y, bw, bh in boxes:
+        x0, y0 = max(0, int(np.floor(x))), max(0, int(np.floor(y)))
+        x1, y1 = min(w, int(np.ceil(x + bw))), min(h, int(np.ceil(y + bh)))
+        if x1 > x0 and y1 > y0:
+            out[y0:y1, x0:x1] = mean
+    return out

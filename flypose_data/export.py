@@ -1,0 +1,171 @@
+"""Exports of a built set for trainers users already run: YOLO folders and the official
+RT-DETRv2 repository's dataset config.
+
+YOLO has no ignore regions: a don't-care box either is filled with the image's mean colour in an
+exported copy of its image (`dont_care="fill"`, the default, the same rule the training wrapper
+applies), or its image is linked unchanged and the box listed in `dont_care.json` ("list").
+Either way the count is reported. File names are flattened (`visdrone/train/a.jpg` ->
+`visdrone__train__a.jpg`, as YOLO pairs images and labels by stem); `export.json` maps them back.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .core.built_set import BuiltSet, load_with_images, read_image
+from .core.person_set import PersonSet
+from .errors import FlyposeError
+from .images import fill_dont_care
+from .io import atomic_write_bytes, write_json
+
+DONT_CARE_EXPORT = ("fill", "list")
+
+
+@dataclass
+class ExportResult:
+    folder: Path
+    images: int
+    persons: int
+    dont_care: int            # regions filled in copies, or listed
+    dont_care_images: int     # images that have one
+    mode: str
+    listed: int = 0           # lines of images.txt: repeat copies count again
+
+    def summary(self) -> str:
+        how = "filled in copies of their images" if self.mode == "fill" else "listed in dont_care.json"
+        repeats = f" ({self.listed} in images.txt with repeats)" if self.listed != self.images else ""
+        return (f"{self.folder}: {self.images} images{repeats}, {self.persons} persons; {self.dont_care} don't-care region(s) "
+                f"in {self.dont_care_images} image(s) {how} (YOLO has no ignore regions)")
+
+
+def flat_name(file_name: str) -> str:
+    return file_name.replace("/", "__")
+
+
+def _yaml(data: dict[str, Any]) -> bytes:
+    import yaml
+
+    return yaml.safe_dump(data, sort_keys=False).encode()
+
+
+def _link(src: Path, dst: Path) -> None:
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if dst.is_symlink() or dst.exists():
+        dst.unlink()
+    os.symlink(src.resolve(), dst)
+
+
+def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, images_root: str | Path | None = None,
+                dont_care: str = "fill", copy: bool = False) -> ExportResult:
+    """images/ (links, or filled copies), labels/ (`0 cx cy w h` normalised), images.txt (every image,
+    repeats included), data.yaml, export.json."""
+    import cv2
+
+    if dont_care not in DONT_CARE_EXPORT:
+        raise FlyposeError(f"--dont-care {dont_care!r}: choose one of {', '.join(DONT_CARE_EXPORT)}")
+    persons, images = load_with_images(data, images_root)
+    out = Path(out)
+    rows = persons.by_image()
+    names: dict[str, dict[str, Any]] = {}
+    listed: dict[str, list[list[float]]] = {}
+    n_persons = n_regions = n_region_images = 0
+    listing: list[str] = []  # every image, a training set's repeated copies as often as they repeat
+    for im in persons.image_records:
+        flat = flat_name(im["file_name"])
+        listing.append(f"./images/{flat}")
+        if flat in names:
+            if names[flat]["file_name"] == im["file_name"]:
+                continue  # a repeat copy of an image already written (build's 'repeat')
+            raise FlyposeError(f"{im['file_name']!r} and {names[flat]['file_name']!r} flatten to the same name {flat!r}")
+        names[flat] = {"file_name": im["file_name"], "image_id": im["id"]}
+        w, h = im.get("width"), im.get("height")
+        if not w or not h:
+            raise FlyposeError(f"image {im['id']} ({im['file_name']}): no width/height; YOLO labels are normalised "
+                               "by the image size (run 'flypose-data validate --fix' or convert again)")
+        anns = [persons.annotation_records[r] for r in rows[im["id"]].tolist()]
+        regions = [a["bbox"] for a in anns if a.get("iscrowd")]
+        lines = []
+        for a in anns:
+            if a.get("iscrowd"):
+                continue
+            x, y, bw, bh = a["bbox"]
+            lines.append(f"0 {(x + bw / 2) / w:.6f} {(y + bh / 2) / h:.6f} {bw / w:.6f} {bh / h:.6f}")
+        n_persons += len(lines)
+        atomic_write_bytes(out / "labels" / f"{Path(flat).stem}.txt", ("\n".join(lines) + "\n" if lines else "").encode())
+        src = images.path(im["file_name"])
+        if src is None:
+            raise FlyposeError(f"image {im['file_name']!r} is absolute or climbs out; refused")
+        if regions:
+            n_regions += len(regions)
+            n_region_images += 1
+        if regions and dont_care == "fill":
+            img = fill_dont_care(read_image(images, im["file_name"]), regions)
+            ok, buf = cv2.imencode(Path(flat).suffix or ".jpg", img)
+            if not ok:
+                raise FlyposeError(f"{src}: could not encode the filled copy")
+            dst = out / "images" / flat
+            if dst.is_symlink():
+                dst.unlink()
+            atomic_write_bytes(dst, buf.tobytes())
+        else:
+            if regions:
+                listed[flat] = regions
+            if copy:
+                dst = out / "images" / flat
+                if dst.is_symlink():
+                    dst.unlink()
+                atomic_write_bytes(dst, src.read_bytes())
+            else:
+                _link(src, out / "images" / flat)
+    atomic_write_bytes(out / "images.txt", ("\n".join(listing) + "\n").encode())
+    atomic_write_bytes(out / "data.yaml", _yaml({"path": str(out.resolve()), "train": "images.txt",
+                                                 "val": "images.txt", "nc": 1, "names": {0: "person"}}))
+    write_json(out / "export.json", {"format": "yolo", "dont_care": dont_care, "images": names}, indent=True)
+    if dont_care == "list":
+        write_json(out / "dont_care.json", listed, indent=True)
+    return ExportResult(out, len(names), n_persons, n_regions, n_region_images, dont_care, len(listing))
+
+
+def export_rtdetr_config(train: str | Path, out: str | Path, val: str | Path | None = None) -> Path:
+    """The official RT-DETRv2 repository's dataset yaml (configs/dataset/coco_detection.yml shape)
+    over built sets: one image folder (the build's --link/--copy tree, or a link tree made here),
+    the set files as `ann_file`, `num_classes: 1` and `remap_mscoco_category: True` (its COCO-80
+    table maps person id 1 to label 0, and label 0 back to id 1 in its results)."""
+    out = Path(out)
+    sets = {"train": BuiltSet.open(train)}
+    if val is not None:
+        sets["val"] = BuiltSet.open(val)
+    folders = {}
+    for role, bs in sets.items():
+        if bs.images_dir is not None and bs.images_dir.is_dir():
+            folders[role] = bs.images_dir.resolve()
+            continue
+        folder = out / "images"
+        for name, path in zip(bs.load().file_names, bs.image_paths()):
+            if path is not None and path.is_file():
+                _link(path, folder / name)
+        folders[role] = folder.resolve()
+    for role, bs in sets.items():
+        cats = bs.load().header.get("categories") or []
+        if [c.get("id") for c in cats if c.get("name") == "person"] != [1]:
+            raise FlyposeError(f"{bs.file}: the person category must have id 1 for remap_mscoco_category")
+
+    def loader(role: str, shuffle: bool) -> dict[str, Any]:
+        return {"dataset": {"type": "CocoDetection", "img_folder": str(folders[role]),
+                            "ann_file": str(sets[role].file.resolve()), "return_masks": False},
+                "shuffle": shuffle, "num_workers": 4, "drop_last": shuffle,
+                "collate_fn": {"type": "BatchImageCollateFunction"}}
+
+    doc: dict[str, Any] = {"task": "detection", "evaluator": {"type": "CocoEvaluator", "iou_types": ["bbox"]},
+                           "num_classes": 1, "remap_mscoco_category": True,
+                           "train_dataloader": loader("train", True)}
+    if "val" in sets:
+        doc["val_dataloader"] = loader("val", False)
+    path = out / "flypose_dataset.yml"
+    header = ("# For lyuwenyu/RT-DETR rtdetrv2_pytorch: include this file instead of configs/dataset/coco_detection.yml.\n"
+              "# Its loader turns iscrowd (don't-care) regions into background; see flypose-data's README.\n")
+    atomic_write_bytes(path, header.encode() + _yaml(doc))
+    return path

@@ -1,0 +1,61 @@
+"""Models from configs (random init) or local checkpoint folders: never from a hub.
+
+Named detector sizes: `s` is RT-DETRv2-S (the r18vd layout of HF's conversion script: ResNet-18
+basic blocks, encoder in 128/256/512, hidden expansion 0.5, 3 decoder layers; 20.07 M parameters,
+the paper's 20 M); `tiny` is a 0.4 M-parameter model for tests and the sample config.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from ..errors import FlyposeError
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")  # nothing here may reach a model hub
+
+DETECTOR_SIZES = ("s", "tiny")
+
+
+def detector_config(size: str, **overrides: Any):
+    """An RTDetrV2Config for one person class; `freeze_backbone_batch_norms` off as in the
+    official S recipe (HF's default is on)."""
+    from transformers import RTDetrResNetConfig, RTDetrV2Config
+
+    common = dict(num_labels=1, id2label={0: "person"}, label2id={"person": 0}, freeze_backbone_batch_norms=False)
+    if size == "s":
+        backbone = RTDetrResNetConfig(hidden_sizes=[64, 128, 256, 512], depths=[2, 2, 2, 2], layer_type="basic",
+                                      out_features=["stage2", "stage3", "stage4"])
+        cfg = RTDetrV2Config(backbone_config=backbone, encoder_in_channels=[128, 256, 512], hidden_expansion=0.5,
+                             decoder_layers=3, **common)
+    elif size == "tiny":
+        backbone = RTDetrResNetConfig(embedding_size=16, hidden_sizes=[16, 32, 64, 128], depths=[1, 1, 1, 1],
+                                      layer_type="basic", out_features=["stage2", "stage3", "stage4"])
+        cfg = RTDetrV2Config(backbone_config=backbone, encoder_in_channels=[32, 64, 128], encoder_hidden_dim=32,
+                             decoder_in_channels=[32, 32, 32],
+                             encoder_ffn_dim=64, hidden_expansion=0.5, d_model=32, decoder_ffn_dim=64,
+                             decoder_layers=2, decoder_attention_heads=2, encoder_attention_heads=2,
+                             num_queries=30, num_denoising=10, **common)
+    else:
+        raise FlyposeError(f"model size {size!r}: choose one of {', '.join(DETECTOR_SIZES)}, or give 'checkpoint: DIR'")
+    for key, value in overrides.items():
+        setattr(cfg, key, value)
+    return cfg
+
+
+def build_detector(size: str | None = None, checkpoint: str | Path | None = None):
+    """RTDetrV2ForObjectDetection: from a local `save_pretrained` folder, or random init at `size`."""
+    from transformers import RTDetrV2ForObjectDetection
+
+    if checkpoint is not None:
+        path = Path(checkpoint)
+        if not (path / "config.json").is_file():
+            raise FlyposeError(f"checkpoint {path}: no config.json; give a folder written by save_pretrained "
+                               "(a training run's checkpoints/best or last)")
+        return RTDetrV2ForObjectDetection.from_pretrained(path, local_files_only=True)
+    return RTDetrV2ForObjectDetection(detector_config(size or "s"))
+
+
+def parameter_count(model) -> int:
+    return sum(p.numel() for p in model.parameters())

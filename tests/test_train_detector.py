@@ -1,0 +1,253 @@
+"""The detector training wrapper (issue 13): NWD, the loss swap, the dataset, checkpoints, resume
+and the per-epoch table, on tiny random-init models on CPU (real torch, real transformers)."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch  # a test dependency (the [train] extra): a missing one fails, never skips
+import yaml
+from click.testing import CliRunner
+
+from flypose_data.build import build
+from flypose_data.cli import main
+from flypose_data.core import BuiltSet
+from flypose_data.train import nwd
+from flypose_data.train.detection_data import DetectionDataset, Resize, collate, fill_dont_care
+from flypose_data.train.detector import DetectorConfig, parameter_groups
+from flypose_data.train.models import build_detector
+from flypose_data.train.nwd import nwd_loss_function
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def sample(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("build") / "sample"
+    build(REPO / "recipes/sample.yaml", out)
+    return out
+
+
+def test_nwd_against_a_hand_computation():
+    a = torch.tensor([[10.0, 10.0, 4.0, 6.0], [50.0, 40.0, 8.0, 8.0]])
+    b = torch.tensor([[12.0, 9.0, 6.0, 4.0], [50.0, 40.0, 8.0, 8.0]])
+    # W2^2 = 2^2 + 1^2 + (2^2 + 2^2) / 4 = 7
+    expected = [math.exp(-math.sqrt(7 + 1e-7) / 12.8), math.exp(-math.sqrt(1e-7) / 12.8)]
+    assert nwd(a, b).tolist() == pytest.approx(expected, rel=1e-6)
+    assert nwd(a, b, constant=1.0)[0].item() == pytest.approx(math.exp(-math.sqrt(7 + 1e-7)), rel=1e-6)
+
+
+def _batch(sample: Path, n: int = 2, size: int = 160):
+    data = DetectionDataset(BuiltSet(sample, "train"), (size, size), augment=None)
+    return collate([data[i] for i in range(n)])
+
+
+@pytest.mark.parametrize("in_matcher", [False, True])
+def test_nwd_replaces_every_giou_term_and_gradients_flow(sample, in_matcher):
+    torch.manual_seed(0)
+    model = build_detector("tiny")
+    batch = _batch(sample)
+    plain = model(pixel_values=batch["pixel_values"], labels=batch["labels"])
+    assert any(k.startswith("loss_giou") for k in plain.loss_dict)
+    model.loss_function = nwd_loss_function((160, 160), 12.8, in_matcher=in_matcher)
+    out = model(pixel_values=batch["pixel_values"], labels=batch["labels"])
+    keys = set(out.loss_dict)
+    assert not any(k.startswith("loss_giou") for k in keys)
+    nwd_keys = {k for k in keys if k.startswith("loss_nwd")}
+    assert nwd_keys == {k.replace("loss_giou", "loss_nwd") for k in plain.loss_dict if k.startswith("loss_giou")}
+    assert "loss_nwd" in keys and any("_dn_" in k for k in nwd_keys) and any("_aux_" in k for k in nwd_keys)
+    assert torch.isclose(out.loss, sum(out.loss_dict.values()))
+    out.loss.backward()
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads) and any(g.abs().sum() > 0 for g in grads)
+
+
+def test_resize_and_labels_agree_with_a_hand_transform(sample):
+    data = DetectionDataset(BuiltSet(sample, "test-visdrone"), (200, 300), augment=None)
+    item = data[0]
+    im, anns = data.items[0]
+    box = next(a["bbox"] for a in anns if not a.get("iscrowd"))
+    sx, sy = 300 / im["width"], 200 / im["height"]
+    hand = [(box[0] + box[2] / 2) * sx / 300, (box[1] + box[3] / 2) * sy / 200, box[2] * sx / 300, box[3] * sy / 200]
+    assert item["pixel_values"].shape == (3, 200, 300)
+    assert item["labels"]["boxes"][0].tolist() == pytest.approx(hand, abs=1e-6)
+    assert set(item["labels"]["class_labels"].tolist()) == {0}
+    assert len(item["labels"]["boxes"]) == sum(1 for a in anns if not a.get("iscrowd"))
+    letter = Resize.fit(400, 100, (200, 200), "letterbox")  # scale 0.5, 75 px bands above and below
+    assert (letter.scale_x, letter.scale_y, letter.pad_x, letter.pad_y) == (0.5, 0.5, 0.0, 75.0)
+    assert letter.apply_boxes(np.array([[40.0, 20.0, 10.0, 8.0]])).tolist() == [[20.0, 85.0, 5.0, 4.0]]
+    assert letter.invert_boxes(letter.apply_boxes(np.array([[40.0, 20.0, 10.0, 8.0]]))).tolist() == [[40, 20, 10, 8]]
+
+
+def test_dont_care_regions_are_filled_or_their_images_dropped(sample):
+    img = np.zeros((10, 10, 3), np.uint8)
+    img[:, 5:] = 200
+    filled = fill_dont_care(img, [[0, 0, 2, 2]])
+    assert filled[:2, :2].tolist() == [[[100, 100, 100]] * 2] * 2 and filled[5, 5].tolist() == [200] * 3
+    assert img[0, 0].tolist() == [0, 0, 0]  # the input is not changed
+    crowd_set = BuiltSet(sample, "train")
+    keep = DetectionDataset(crowd_set, (160, 160), augment=None)
+    drop = DetectionDataset(crowd_set, (160, 160), augment=None, dont_care="drop_images")
+    with_crowd = sum(1 for _, anns in keep.items if any(a.get("iscrowd") for a in anns))
+    assert with_crowd > 0 and drop.dropped_images == with_crowd and len(drop) == len(keep) - with_crowd
+
+
+def test_augmentation_is_deterministic_per_seed_and_epoch(sample):
+    data = DetectionDataset(BuiltSet(sample, "train"), (160, 160), augment="aerial_detection", seed=3)
+    a, b = data[1], data[1]
+    assert torch.equal(a["pixel_values"], b["pixel_values"])
+    data.set_epoch(1)
+    changed = [not torch.equal(data[i]["pixel_values"], DetectionDataset(
+        BuiltSet(sample, "train"), (160, 160), augment="aerial_detection", seed=3)[i]["pixel_values"])
+        for i in range(4)]
+    assert any(changed)
+
+
+def test_backbone_learning_rate_and_no_decay_groups():
+    model = build_detector("tiny")
+    groups = {g["name"]: g for g in parameter_groups(model, 1e-4, 0.1, 1e-4)}
+    assert groups["backbone"]["lr"] == pytest.approx(1e-5) and groups["rest"]["lr"] == 1e-4
+    assert groups["rest/no_decay"]["weight_decay"] == 0.0 and groups["rest"]["weight_decay"] == 1e-4
+    counted = sum(len(g["params"]) for g in groups.values())
+    assert counted == sum(1 for p in model.parameters() if p.requires_grad)
+
+
+def test_loss_falls_when_overfitting_four_images(sample):
+    torch.manual_seed(0)
+    model = build_detector("tiny")
+    model.loss_function = nwd_loss_function((160, 160), 3.2)
+    batch = _batch(sample, n=4)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(40):
+        out = model(pixel_values=batch["pixel_values"], labels=batch["labels"])
+        out.loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        opt.zero_grad()
+        losses.append(float(out.loss.detach()))
+    assert np.mean(losses[-5:]) < 0.85 * np.mean(losses[:5]), losses  # 14.8 -> 11.1 when written
+
+
+def _config(tmp_path: Path, sample: Path, **extra) -> Path:
+    data = {"name": "t", "build": str(sample), "train": "train",
+            "eval": [{"set": "test-visdrone", "name": "VisDrone"}, {"set": "test-pose", "name": "COCO", "average": False},
+                     "test-aerial"],
+            "output": str(tmp_path / "run"), "model": {"size": "tiny"}, "input_size": 160, "epochs": 1,
+            "max_steps": 3, "batch_size": 2, "warmup_steps": 2, "ema": {"decay": 0.9, "warmup_steps": 2},
+            "loss": "nwd", "nwd_constant": 1.6, **extra}
+    path = tmp_path / "train.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def test_train_resume_checkpoint_and_the_per_epoch_table(sample, tmp_path):
+    config = _config(tmp_path, sample)
+    res = CliRunner().invoke(main, ["train", "detector", str(config)])
+    assert res.exit_code == 0, res.output
+    run = tmp_path / "run"
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    steps = [e for e in log if "loss" in e]
+    assert [e["step"] for e in steps] == [1, 2, 3]
+    assert any(k.startswith("loss_nwd") for k in steps[0]) and not any(k.startswith("loss_giou") for k in steps[0])
+    assert steps[-1]["lr_backbone"] == pytest.approx(0.1 * steps[-1]["lr"])
+    # the table's numbers are those of 'flypose-data eval' on the saved predictions
+    table = json.loads((run / "epoch-001/table.json").read_text())
+    assert [s["name"] for s in table["sets"]] == ["VisDrone", "COCO", "test-aerial"]
+    for s, set_name in zip(table["sets"], ["test-visdrone", "test-pose", "test-aerial"]):
+        out = tmp_path / f"{set_name}.json"
+        r = CliRunner().invoke(main, ["eval", str(sample / f"{set_name}.json"),
+                                      str(run / f"epoch-001/predictions-{set_name}.json"), "--json", str(out)])
+        assert r.exit_code == 0, r.output
+        stats = json.loads(out.read_text())["stats"]
+        assert s["values"]["AP"] == stats[0] and s["values"]["AR"] == stats[8] and s["images"] == json.loads(
+            out.read_text())["images"]
+    averaged = [s for s in table["sets"] if s["averaged"]]
+    assert [s["name"] for s in averaged] == ["VisDrone", "test-aerial"]
+    hand = sum(s["images"] * s["values"]["AP"] for s in averaged) / sum(s["images"] for s in averaged)
+    assert table["average"]["AP"] == pytest.approx(hand, abs=1e-12)
+    # a checkpoint reloads and gives identical outputs
+    best = build_detector(checkpoint=run / "checkpoints/last").eval()
+    x = _batch(sample)["pixel_values"]
+    again = build_detector(checkpoint=run / "checkpoints/last").eval()
+    with torch.no_grad():
+        assert torch.equal(best(pixel_values=x).logits, again(pixel_values=x).logits)
+    # an earlier run is not overwritten; --resume continues its step count
+    res = CliRunner().invoke(main, ["train", "detector", str(config)])
+    assert res.exit_code == 2 and "--resume" in res.output
+    more = _config(tmp_path, sample, epochs=2, max_steps=5)
+    res = CliRunner().invoke(main, ["train", "detector", str(more), "--resume"])
+    assert res.exit_code == 0, res.output
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in log if "loss" in e] == [1, 2, 3, 4, 5]
+    assert (run / "epoch-002/table.md").is_file()
+
+
+def test_config_errors_are_one_line(sample, tmp_path):
+    bad = _config(tmp_path, sample, loss="iou")
+    res = CliRunner().invoke(main, ["train", "detector", str(bad)])
+    assert res.exit_code == 2 and "train.yaml" in res.output and "loss" in res.output
+    bad = _config(tmp_path, sample, train="nosuch")
+    res = CliRunner().invoke(main, ["train", "detector", str(bad)])
+    assert res.exit_code == 2 and "no output set 'nosuch'" in res.output
+    with pytest.raises(Exception, match="size"):
+        DetectorConfig.load(_config(tmp_path, sample, model={"size": "xl"}))
+    shutil.rmtree(tmp_path / "run", ignore_errors=True)
+
+
+# ---------------------------------------------------------------- exports for other trainers
+
+
+@pytest.mark.parametrize("dont_care", ["fill", "list"])
+def test_export_yolo_round_trips_through_the_yolo_reader(sample, tmp_path, dont_care):
+    from flypose_data.core import PersonSet
+    from flypose_data.export import flat_name
+
+    out = tmp_path / "yolo"
+    res = CliRunner().invoke(main, ["export", "yolo", str(sample / "train.json"), "-o", str(out), "--copy",
+                                    "--dont-care", dont_care])
+    assert res.exit_code == 0, res.output
+    src = PersonSet.from_coco(sample / "train.json")
+    first_copies = np.asarray([im.repeat_index == 0 for im in src.images])  # repeats are the same file
+    regions = int((src.iscrowd.astype(bool) & first_copies[src.image_index]).sum())
+    assert f"{regions} don't-care region(s)" in res.output and regions > 0
+    data = yaml.safe_load((out / "data.yaml").read_text())
+    assert data["nc"] == 1 and data["names"] == {0: "person"}
+    listing = (out / "images.txt").read_text().split()
+    assert len(listing) == len(src) and all((out / p).is_file() for p in listing)  # repeats listed again
+    back = tmp_path / "back.json"
+    res = CliRunner().invoke(main, ["convert", "generic", str(out), "--format", "yolo", "--person-class", "0",
+                                    "--images-root", str(out / "images"), "--annotations", "labels/*.txt",
+                                    "--split", "all", "-o", str(back)])
+    assert res.exit_code == 0, res.output
+    got = PersonSet.from_coco(back)
+    boxes_back = {im["file_name"]: sorted(got.annotation_records[r]["bbox"] for r in got.by_image()[im["id"]].tolist())
+                  for im in got.image_records}
+    rows = src.by_image()
+    for im in src.image_records:
+        want = sorted(a["bbox"] for a in (src.annotation_records[r] for r in rows[im["id"]].tolist())
+                      if not a.get("iscrowd"))
+        have = boxes_back[flat_name(im["file_name"])]
+        assert len(have) == len(want)
+        for h, w in zip(have, want):
+            assert h == pytest.approx(w, abs=1e-6 * max(im["width"], im["height"]) + 1e-3)  # 6 decimals
+    if dont_care == "list":
+        listed = json.loads((out / "dont_care.json").read_text())
+        assert sum(len(v) for v in listed.values()) == regions
+
+
+def test_export_rtdetr_config_writes_paths_that_exist(sample, tmp_path):
+    res = CliRunner().invoke(main, ["export", "rtdetr-config", str(sample / "train.json"), "--val",
+                                    str(sample / "test-visdrone.json"), "-o", str(tmp_path / "rt")])
+    assert res.exit_code == 0, res.output
+    doc = yaml.safe_load((tmp_path / "rt/flypose_dataset.yml").read_text())
+    assert doc["num_classes"] == 1 and doc["remap_mscoco_category"] is True
+    for key in ("train_dataloader", "val_dataloader"):
+        ds = doc[key]["dataset"]
+        ann = json.loads(Path(ds["ann_file"]).read_text())
+        assert all((Path(ds["img_folder"]) / im["file_name"]).is_file() for im in ann["images"])
