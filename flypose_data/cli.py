@@ -387,14 +387,15 @@ def train_group() -> None:
 @train_group.command("detector")
 @click.argument("config", type=click.Path(path_type=Path))
 @click.option("--resume", is_flag=True, help="Continue the run in the config's output folder from checkpoints/last.")
-def train_detector_cmd(config, resume):
+@click.option("--eval-only", is_flag=True, help="Evaluate the starting model (model.checkpoint) on the eval sets; no training.")
+def train_detector_cmd(config, resume, eval_only):
     """RT-DETRv2 (GIoU or NWD loss) on a build's train set, evaluated per epoch on its test sets."""
     from .train import require_train_extra
 
     require_train_extra()
     from .train.detector import train_detector
 
-    res = train_detector(config, resume=resume, progress=sys.stderr.isatty())
+    res = train_detector(config, resume=resume, progress=sys.stderr.isatty(), eval_only=eval_only)
     click.echo(f"trained {res.steps} steps over {res.epochs} epoch(s); log {res.log}")
     for t in res.tables:
         click.echo(f"table {t}")

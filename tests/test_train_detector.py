@@ -251,3 +251,40 @@ def test_export_rtdetr_config_writes_paths_that_exist(sample, tmp_path):
         ds = doc[key]["dataset"]
         ann = json.loads(Path(ds["ann_file"]).read_text())
         assert all((Path(ds["img_folder"]) / im["file_name"]).is_file() for im in ann["images"])
+
+
+def test_eval_only_scores_a_checkpoint_on_build_sets_and_a_coco_file(sample, tmp_path):
+    """The paper's baseline row: a starting model evaluated, no training; FlyPose-104 enters as
+    a COCO file and its images folder."""
+    from .release_fixture import make_fixture
+
+    fx = make_fixture(tmp_path / "fp104", n_images=6, n_persons=8)
+    config = _config(tmp_path, sample, eval=[{"set": "test-visdrone", "name": "VisDrone"},
+                                             {"file": str(fx["annotations"]), "images": str(fx["images"]),
+                                              "name": "FlyPose-104"}])
+    res = CliRunner().invoke(main, ["train", "detector", str(config), "--eval-only"])
+    assert res.exit_code == 0, res.output
+    table = json.loads((tmp_path / "run/epoch-000/table.json").read_text())
+    assert [(s["name"], s["images"]) for s in table["sets"]] == [("VisDrone", 4), ("FlyPose-104", 6)]
+    preds = json.loads((tmp_path / "run/epoch-000/predictions-FlyPose-104.json").read_text())
+    assert {p["image_id"] for p in preds} <= {1000 + i for i in range(6)} and preds
+    assert all(0 <= p["bbox"][0] and p["bbox"][0] + p["bbox"][2] <= 96 + 1e-6 for p in preds)  # clipped to 96x72
+    assert not (tmp_path / "run/log.jsonl").exists()
+
+
+def test_the_paper_stages_are_configs_that_chain():
+    stages = sorted((REPO / "recipes/train").glob("flypose-det-*.yaml"))
+    assert [p.stem for p in stages] == ["flypose-det-1-baseline", "flypose-det-2-visdrone", "flypose-det-3-multi",
+                                        "flypose-det-4-coco", "flypose-det-5-nwd"]
+    cfgs = [DetectorConfig.load(p) for p in stages]
+    for before, after in zip(cfgs[1:], cfgs[2:]):
+        assert after.checkpoint == before.output / "checkpoints" / "best"
+    assert cfgs[1].epochs == 60 and cfgs[1].build.name == "flypose-det-visdrone"
+    assert [c.loss for c in cfgs[1:]] == ["giou", "giou", "giou", "nwd"] and cfgs[4].nwd_constant == 12.8
+    for c in cfgs:
+        assert c.input_size == (1280, 1280) and c.model_size is not None
+        assert [(e.name, e.average) for e in c.eval] == [
+            ("COCO-Person val", False), ("VisDrone-Person test-dev", True), ("Manipal-UAV test", True),
+            ("HIT-UAV-Person test (infrared)", True), ("FlyPose-104", True)]
+    sample = DetectorConfig.load(REPO / "recipes/train/sample-detector.yaml")
+    assert sample.model_size == "tiny" and sample.build == (REPO / "build/sample").resolve()

@@ -34,9 +34,25 @@ LOSSES = ("giou", "nwd")
 
 @dataclass
 class EvalSpec:
-    set: str
+    """One evaluation set: a set of the config's build (or of another `build`), or a COCO `file`
+    with its `images` folder (FlyPose-104's annotations.json, say)."""
+
+    key: str                       # names its files under epoch-NNN/
     name: str
     average: bool = True
+    set: str | None = None
+    build: Path | None = None
+    file: Path | None = None
+    images: Path | None = None
+
+    def open(self, default_build: Path) -> tuple[Any, Path, Path | None]:
+        """(data for DetectionDataset, its ground-truth file, images root or None)."""
+        if self.file is not None:
+            if not self.file.is_file():
+                raise FlyposeError(f"evaluation set {self.name!r}: {self.file} not found")
+            return self.file, self.file, self.images
+        built = BuiltSet(self.build or default_build, self.set)
+        return built, built.file, None
 
 
 @dataclass
@@ -85,9 +101,7 @@ class DetectorConfig:
         model = data.get("model", {})
         size = data.get("input_size", 1280)
         input_size = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
-        evals = [EvalSpec(e, e) if isinstance(e, str) else EvalSpec(e["set"], e.get("name", e["set"]),
-                                                                   e.get("average", True))
-                 for e in data.get("eval", [])]
+        evals = [_eval_spec(e, base) for e in data.get("eval", [])]
         ema = data.get("ema", {"decay": 0.9999, "warmup_steps": 2000})
         known = {k: data[k] for k in ("resize", "dont_care", "epochs", "max_steps", "batch_size", "lr",
                                       "backbone_lr_factor", "weight_decay", "clip_grad_norm", "warmup_steps",
@@ -104,6 +118,24 @@ class DetectorConfig:
         if cfg.loss not in LOSSES:
             raise FlyposeError(f"{path}: loss {cfg.loss!r}: choose one of {', '.join(LOSSES)}")
         return cfg
+
+
+def _eval_spec(entry: Any, base: Path) -> EvalSpec:
+    if isinstance(entry, str):
+        return EvalSpec(key=entry, name=entry, set=entry)
+    if "file" in entry:
+        file = (base / entry["file"]).resolve()
+        key = entry.get("name", file.stem)
+        return EvalSpec(key=_safe_key(key), name=entry.get("name", key), average=entry.get("average", True),
+                        file=file, images=(base / entry["images"]).resolve() if entry.get("images") else None)
+    return EvalSpec(key=entry["set"], name=entry.get("name", entry["set"]), average=entry.get("average", True),
+                    set=entry["set"], build=(base / entry["build"]).resolve() if entry.get("build") else None)
+
+
+def _safe_key(name: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "set"
 
 
 def _preset(base: Path, name: str) -> str:
@@ -160,7 +192,8 @@ class TrainResult:
     log: Path
 
 
-def train_detector(config: DetectorConfig | str | Path, resume: bool = False, progress: bool = False) -> TrainResult:
+def train_detector(config: DetectorConfig | str | Path, resume: bool = False, progress: bool = False,
+                   eval_only: bool = False) -> TrainResult:
     import torch
     from accelerate import Accelerator
     from tqdm import tqdm
@@ -177,7 +210,7 @@ def train_detector(config: DetectorConfig | str | Path, resume: bool = False, pr
     last_dir, best_dir = out / "checkpoints" / "last", out / "checkpoints" / "best"
     if resume and not (last_dir / "trainer_state.pt").is_file():
         raise FlyposeError(f"--resume: no checkpoint in {last_dir}; train without --resume first")
-    if not resume and (out / "log.jsonl").exists():
+    if not resume and not eval_only and (out / "log.jsonl").exists():
         raise FlyposeError(f"{out} holds an earlier run (log.jsonl); pass --resume to continue it, or choose "
                            "another 'output'")
     torch.manual_seed(cfg.seed)
@@ -189,7 +222,14 @@ def train_detector(config: DetectorConfig | str | Path, resume: bool = False, pr
                                  augment=cfg.augment, dont_care=cfg.dont_care, seed=cfg.seed)
     if not len(train_set):
         raise FlyposeError(f"{cfg.path}: the train set {cfg.train!r} has no images to train on")
-    eval_sets = {e.set: BuiltSet(cfg.build, e.set) for e in cfg.eval}  # names checked before any step
+    eval_sets = {e.key: e.open(cfg.build) for e in cfg.eval}  # names checked before any step
+    if eval_only:
+        if not cfg.eval:
+            raise FlyposeError(f"{cfg.path}: --eval-only needs 'eval' sets")
+        model = build_detector(cfg.model_size, cfg.checkpoint)
+        table = evaluate_epoch(model, cfg, eval_sets, cfg.output / "epoch-000")
+        return TrainResult(output=cfg.output, steps=0, epochs=0, best_ap=table.average.get("AP"),
+                           tables=[cfg.output / "epoch-000" / "table.md"], log=cfg.output / "epoch-000" / "table.json")
     model = build_detector(cfg.model_size, last_dir if resume else cfg.checkpoint)
     loss_fn = None
     if cfg.loss == "nwd":
@@ -292,16 +332,17 @@ def _save(model, optimizer, scheduler, generator, ema, step: int, epoch: int, be
 # ---------------------------------------------------------------- prediction and per-epoch evaluation
 
 
-def predict_set(model, data: BuiltSet, input_size: tuple[int, int], resize: str = "plain",
-                batch_size: int = 4, score_threshold: float = 0.0) -> list[dict]:
+def predict_set(model, data: Any, input_size: tuple[int, int], resize: str = "plain",
+                batch_size: int = 4, score_threshold: float = 0.0, images_root: Path | None = None) -> list[dict]:
     """COCO results for every image of a built set: every query's box and score (the evaluator's
     per-image cap keeps the top ones), boxes mapped back to the image and clipped to it."""
     import torch
 
     from .detection_data import DetectionDataset, collate
 
-    dataset = DetectionDataset(data, input_size, resize=resize, augment=None, dont_care="background")
-    cat_id = person_category_id(data.load().header)
+    dataset = DetectionDataset(data, input_size, images_root=images_root, resize=resize, augment=None,
+                               dont_care="background")
+    cat_id = person_category_id(dataset.persons.header)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
     results: list[dict] = []
     device = next(model.parameters()).device
@@ -338,7 +379,7 @@ def person_category_id(header: dict) -> int:
     return next((c["id"] for c in cats if c.get("name") == "person"), cats[0]["id"])
 
 
-def evaluate_epoch(model, cfg: DetectorConfig, eval_sets: dict[str, BuiltSet], folder: Path):
+def evaluate_epoch(model, cfg: DetectorConfig, eval_sets: dict[str, tuple[Any, Path, Path | None]], folder: Path):
     """Predictions and `eval --json` outputs per evaluation set, then the eval-table over them."""
     import yaml
 
@@ -348,12 +389,13 @@ def evaluate_epoch(model, cfg: DetectorConfig, eval_sets: dict[str, BuiltSet], f
     folder.mkdir(parents=True, exist_ok=True)
     sets = []
     for spec in cfg.eval:
-        data = eval_sets[spec.set]
-        preds = predict_set(model, data, cfg.input_size, cfg.resize, cfg.batch_size, cfg.score_threshold)
-        pred_path = write_json(folder / f"predictions-{spec.set}.json", preds)
-        result = evaluate(data.file, pred_path, "bbox", max_dets=cfg.max_dets)
-        write_json(folder / f"eval-{spec.set}.json", result.to_dict(), indent=True)
-        sets.append({"name": spec.name, "from": f"eval-{spec.set}.json", "average": spec.average})
+        data, gt_file, images_root = eval_sets[spec.key]
+        preds = predict_set(model, data, cfg.input_size, cfg.resize, cfg.batch_size, cfg.score_threshold,
+                            images_root)
+        pred_path = write_json(folder / f"predictions-{spec.key}.json", preds)
+        result = evaluate(gt_file, pred_path, "bbox", max_dets=cfg.max_dets)
+        write_json(folder / f"eval-{spec.key}.json", result.to_dict(), indent=True)
+        sets.append({"name": spec.name, "from": f"eval-{spec.key}.json", "average": spec.average})
     suite = folder / "table.yaml"
     atomic_write_bytes(suite, yaml.safe_dump({"name": f"{cfg.name} ({folder.name})", "type": "bbox",
                                               "max_dets": cfg.max_dets, "sets": sets}, sort_keys=False).encode())

@@ -1,0 +1,35 @@
+# The FlyPose paper's detector stages (Table 2 rows) as configs over the paper's recipes. Build the
+# sets first (flypose-data build recipes/flypose-det.yaml -o build/flypose-det, and the recipe named
+# below), release FlyPose-104 into dist/, then run the stages in order: each starts from the best
+# checkpoint of the one before.  One GPU:   flypose-data train detector recipes/train/<stage>.yaml
+# Several:  accelerate launch --multi_gpu --num_processes N -m flypose_data.cli train detector <stage>.yaml
+#
+# Stage 1, baseline: RT-DETRv2-S pretrained on COCO + Objects365, evaluated as it is (--eval-only).
+# Those weights are not shipped here and nothing is downloaded: convert the official checkpoint to a
+# transformers folder (save_pretrained) and put it at models/rtdetrv2-s-coco-o365, then
+#   flypose-data train detector recipes/train/flypose-det-1-baseline.yaml --eval-only
+name: flypose-det-1-baseline
+build: ../../build/flypose-det
+train: train
+model: {checkpoint: ../../models/rtdetrv2-s-coco-o365}
+output: ../../runs/flypose-det-1-baseline
+eval:
+  - {set: test-coco-person, build: ../../build/flypose-det, name: COCO-Person val, average: false}
+  - {set: test-visdrone, build: ../../build/flypose-det, name: VisDrone-Person test-dev}
+  - {set: test-manipal, build: ../../build/flypose-det, name: Manipal-UAV test}
+  - {set: test-hit-uav, build: ../../build/flypose-det, name: HIT-UAV-Person test (infrared)}
+  - {file: ../../dist/FlyPose-104-v1.0.0/annotations.json, images: ../../dist/FlyPose-104-v1.0.0/images, name: FlyPose-104}
+input_size: 1280            # the paper trains and exports at 1280x1280, plain resize
+resize: plain
+augment: aerial_detection
+dont_care: fill_mean
+lr: 0.0001                  # the official RT-DETRv2-S recipe: AdamW 1e-4, backbone 1e-5, wd 1e-4
+backbone_lr_factor: 0.1
+weight_decay: 0.0001
+clip_grad_norm: 0.1
+warmup_steps: 2000
+ema: {decay: 0.9999, warmup_steps: 2000}
+batch_size: 8               # not stated in the paper: this config's choice (the official recipe: 16 in total)
+max_dets: [1, 10, 100]      # AR@100, as the paper reports
+num_workers: 8
+seed: 0
