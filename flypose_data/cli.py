@@ -399,8 +399,8 @@ def train_detector_cmd(config, resume, eval_only):
     click.echo(f"trained {res.steps} steps over {res.epochs} epoch(s); log {res.log}")
     for t in res.tables:
         click.echo(f"table {t}")
-    if res.best_ap is not None:
-        click.echo(f"best weighted AP {res.best_ap:.4f}: {res.output / 'checkpoints' / 'best'}")
+    if res.best_score is not None and not eval_only:
+        click.echo(f"best weighted AP {res.best_score:.4f}: {res.output / 'checkpoints' / 'best'}")
 
 
 @main.group("export")

@@ -155,7 +155,8 @@ def test_train_resume_checkpoint_and_the_per_epoch_table(sample, tmp_path):
     steps = [e for e in log if "loss" in e]
     assert [e["step"] for e in steps] == [1, 2, 3]
     assert any(k.startswith("loss_nwd") for k in steps[0]) and not any(k.startswith("loss_giou") for k in steps[0])
-    assert steps[-1]["lr_backbone"] == pytest.approx(0.1 * steps[-1]["lr"])
+    rates = steps[-1]["lrs"]
+    assert rates["backbone"] == pytest.approx(0.1 * rates["rest"]) and steps[-1]["lr"] == rates["rest"]
     # the table's numbers are those of 'flypose-data eval' on the saved predictions
     table = json.loads((run / "epoch-001/table.json").read_text())
     assert [s["name"] for s in table["sets"]] == ["VisDrone", "COCO", "test-aerial"]

@@ -1,23 +1,17 @@
 """`flypose-data train detector CONFIG.yaml`: RT-DETRv2 on a build's sets, evaluated per epoch.
 
-A thin loop over HF transformers' RTDetrV2ForObjectDetection and accelerate (one CPU process by
-default; `accelerate launch` or `torchrun` gives DDP over GPUs with the same code, AMP on GPU):
-AdamW with the backbone at `backbone_lr_factor` x the learning rate and no weight decay on norms
-and biases, gradient clipping, linear warm-up then a constant rate, EMA of the weights (used for
-evaluation and the saved checkpoints, as the official recipe does), `loss: giou | nwd`.
+The task half of the detector: HF transformers' RTDetrV2ForObjectDetection, the backbone at
+`backbone_lr_factor` x the rate and no weight decay on norms and biases (the official recipe),
+`loss: giou | nwd`; the loop (`train.loop`) is shared with `train pose`.
 
-Every epoch (and at the end) each evaluation set is predicted and scored with this project's own
-evaluator (pycocotools-exact), and the eval-table layout is written from those saved outputs
-(the paper's Table 2, with its image-weighted average); the checkpoint with the best weighted AP
-is kept as `checkpoints/best`, the latest as `checkpoints/last` (resume from it with --resume).
+Every epoch (and with --eval-only) each evaluation set is predicted and scored with this project's
+own evaluator (pycocotools-exact), and the eval-table layout is written from those saved outputs
+(the paper's Table 2, with its image-weighted average); the best checkpoint is the one with the
+best weighted AP.
 """
 
 from __future__ import annotations
 
-import copy
-import json
-import math
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +22,7 @@ from ..core.built_set import BuiltSet
 from ..errors import FlyposeError
 from ..io import atomic_write_bytes, write_json
 from ..schema import read_checked_yaml
+from .loop import TrainConfig, TrainResult, run_training
 
 LOSSES = ("giou", "nwd")
 
@@ -56,41 +51,21 @@ class EvalSpec:
 
 
 @dataclass
-class DetectorConfig:
-    """What a training config holds (schemas/train-detector.schema.json); paths are resolved
-    against the config file's folder."""
+class DetectorConfig(TrainConfig):
+    """A detector training config (schemas/train-detector.schema.json)."""
 
-    path: Path
-    build: Path
-    train: str
-    eval: list[EvalSpec]
-    output: Path
+    eval: list[EvalSpec] = field(default_factory=list)
     model_size: str | None = "s"
-    checkpoint: Path | None = None
     input_size: tuple[int, int] = (1280, 1280)
     resize: str = "plain"
     augment: str | None = "aerial_detection"
     dont_care: str = "fill_mean"
-    epochs: int = 1
-    max_steps: int | None = None
-    batch_size: int = 4
-    lr: float = 1e-4
     backbone_lr_factor: float = 0.1
-    weight_decay: float = 1e-4
-    clip_grad_norm: float = 0.1
-    warmup_steps: int = 2000
-    ema_decay: float | None = 0.9999
-    ema_warmup_steps: int = 2000
     loss: str = "giou"
     nwd_constant: float = 12.8
     nwd_in_matcher: bool = False
     max_dets: Any = field(default_factory=lambda: [1, 10, 100])
     score_threshold: float = 0.0
-    num_workers: int = 0
-    seed: int = 0
-    mixed_precision: str = "auto"
-    device: str = "auto"
-    log_every: int = 1
     name: str = "detector"
 
     @classmethod
@@ -98,23 +73,13 @@ class DetectorConfig:
         path = Path(path)
         data = read_checked_yaml(path, "train-detector")
         base = path.resolve().parent
-        model = data.get("model", {})
+        common = TrainConfig.common(data, path, "aerial_detection", {"decay": 0.9999, "warmup_steps": 2000})
+        common["model_size"] = common["model_size"] or "s"
         size = data.get("input_size", 1280)
-        input_size = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
-        evals = [_eval_spec(e, base) for e in data.get("eval", [])]
-        ema = data.get("ema", {"decay": 0.9999, "warmup_steps": 2000})
-        known = {k: data[k] for k in ("resize", "dont_care", "epochs", "max_steps", "batch_size", "lr",
-                                      "backbone_lr_factor", "weight_decay", "clip_grad_norm", "warmup_steps",
-                                      "loss", "nwd_constant", "nwd_in_matcher", "max_dets", "score_threshold",
-                                      "num_workers", "seed", "mixed_precision", "device", "log_every", "name")
-                 if k in data}
-        cfg = cls(path=path, build=(base / data["build"]).resolve(), train=data["train"], eval=evals,
-                  output=(base / data["output"]).resolve(), model_size=model.get("size", "s"),
-                  checkpoint=(base / model["checkpoint"]).resolve() if model.get("checkpoint") else None,
-                  input_size=input_size, augment=None if data.get("augment", "aerial_detection") in (None, "none")
-                  else _preset(base, data.get("augment", "aerial_detection")),
-                  ema_decay=ema.get("decay") if ema else None,
-                  ema_warmup_steps=ema.get("warmup_steps", 2000) if ema else 0, **known)
+        own = {k: data[k] for k in ("resize", "dont_care", "backbone_lr_factor", "loss", "nwd_constant",
+                                    "nwd_in_matcher", "max_dets", "score_threshold") if k in data}
+        cfg = cls(**common, eval=[_eval_spec(e, base) for e in data.get("eval", [])],
+                  input_size=(size, size) if isinstance(size, int) else (int(size[0]), int(size[1])), **own)
         if cfg.loss not in LOSSES:
             raise FlyposeError(f"{path}: loss {cfg.loss!r}: choose one of {', '.join(LOSSES)}")
         return cfg
@@ -138,36 +103,6 @@ def _safe_key(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "set"
 
 
-def _preset(base: Path, name: str) -> str:
-    from ..augment import PRESETS
-
-    return name if name in PRESETS else str((base / name).resolve())
-
-
-class EMA:
-    """Exponential moving average of the weights, with the official warm-up of its decay:
-    decay * (1 - exp(-updates / warmup_steps))."""
-
-    def __init__(self, model, decay: float, warmup_steps: int):
-        import torch
-
-        self.module = copy.deepcopy(model).eval()
-        for p in self.module.parameters():
-            p.requires_grad_(False)
-        self.decay, self.warmup_steps, self.updates = decay, max(1, warmup_steps), 0
-        self._torch = torch
-
-    def update(self, model) -> None:
-        self.updates += 1
-        d = self.decay * (1 - math.exp(-self.updates / self.warmup_steps))
-        with self._torch.no_grad():
-            for ema_v, v in zip(self.module.state_dict().values(), model.state_dict().values()):
-                if ema_v.dtype.is_floating_point:
-                    ema_v.mul_(d).add_(v.detach(), alpha=1 - d)
-                else:
-                    ema_v.copy_(v)
-
-
 def parameter_groups(model, lr: float, backbone_factor: float, weight_decay: float) -> list[dict]:
     """Backbone at backbone_factor x lr; no weight decay on norms and biases (official recipe)."""
     groups: dict[tuple[bool, bool], list] = {}
@@ -182,151 +117,60 @@ def parameter_groups(model, lr: float, backbone_factor: float, weight_decay: flo
             for (bb, nd), ps in sorted(groups.items())]
 
 
-@dataclass
-class TrainResult:
-    output: Path
-    steps: int
-    epochs: int
-    best_ap: float | None
-    tables: list[Path]
-    log: Path
+class DetectorTask:
+    """RT-DETRv2 for the shared loop."""
+
+    def __init__(self, cfg: DetectorConfig):
+        self.cfg = cfg
+        self.eval_sets: dict[str, tuple[Any, Path, Path | None]] = {}
+
+    def check_eval_sets(self) -> None:
+        self.eval_sets = {e.key: e.open(self.cfg.build) for e in self.cfg.eval}
+
+    @property
+    def has_eval(self) -> bool:
+        return bool(self.cfg.eval)
+
+    def build_model(self, checkpoint: Path | None):
+        from .models import build_detector
+        from .nwd import nwd_loss_function
+
+        model = build_detector(self.cfg.model_size, checkpoint)
+        if self.cfg.loss == "nwd":
+            model.loss_function = nwd_loss_function(self.cfg.input_size, self.cfg.nwd_constant,
+                                                    self.cfg.nwd_in_matcher)
+        return model
+
+    def train_dataset(self):
+        from .detection_data import DetectionDataset
+
+        c = self.cfg
+        return DetectionDataset(BuiltSet(c.build, c.train), c.input_size, resize=c.resize, augment=c.augment,
+                                dont_care=c.dont_care, seed=c.seed)
+
+    def collate(self, batch: list) -> Any:
+        from .detection_data import collate
+
+        return collate(batch)
+
+    def loss(self, model, batch):
+        out = model(pixel_values=batch["pixel_values"], labels=batch["labels"])
+        return out.loss, out.loss_dict
+
+    def parameter_groups(self, model) -> list[dict]:
+        return parameter_groups(model, self.cfg.lr, self.cfg.backbone_lr_factor, self.cfg.weight_decay)
+
+    def evaluate(self, model, folder: Path) -> tuple[float | None, dict[str, Any]]:
+        if not self.cfg.eval:
+            raise FlyposeError(f"{self.cfg.path}: no 'eval' sets to evaluate on")
+        table = evaluate_epoch(model, self.cfg, self.eval_sets, folder)
+        return table.average.get("AP"), {"eval": table.to_dict(), "table": folder / "table.md"}
 
 
 def train_detector(config: DetectorConfig | str | Path, resume: bool = False, progress: bool = False,
                    eval_only: bool = False) -> TrainResult:
-    import torch
-    from accelerate import Accelerator
-    from tqdm import tqdm
-
-    from .detection_data import DetectionDataset, collate
-    from .models import build_detector
-    from .nwd import nwd_loss_function
-
-    from transformers.utils import logging as hf_logging
-
-    hf_logging.disable_progress_bar()  # its 'Writing model shards' bar on every checkpoint
     cfg = config if isinstance(config, DetectorConfig) else DetectorConfig.load(config)
-    out = cfg.output
-    last_dir, best_dir = out / "checkpoints" / "last", out / "checkpoints" / "best"
-    if resume and not (last_dir / "trainer_state.pt").is_file():
-        raise FlyposeError(f"--resume: no checkpoint in {last_dir}; train without --resume first")
-    if not resume and not eval_only and (out / "log.jsonl").exists():
-        raise FlyposeError(f"{out} holds an earlier run (log.jsonl); pass --resume to continue it, or choose "
-                           "another 'output'")
-    torch.manual_seed(cfg.seed)
-    np.random.seed(cfg.seed)
-    mixed = cfg.mixed_precision if cfg.mixed_precision != "auto" else ("bf16" if torch.cuda.is_available() else "no")
-    accelerator = Accelerator(mixed_precision=mixed, cpu=cfg.device == "cpu")
-
-    train_set = DetectionDataset(BuiltSet(cfg.build, cfg.train), cfg.input_size, resize=cfg.resize,
-                                 augment=cfg.augment, dont_care=cfg.dont_care, seed=cfg.seed)
-    if not len(train_set):
-        raise FlyposeError(f"{cfg.path}: the train set {cfg.train!r} has no images to train on")
-    eval_sets = {e.key: e.open(cfg.build) for e in cfg.eval}  # names checked before any step
-    if eval_only:
-        if not cfg.eval:
-            raise FlyposeError(f"{cfg.path}: --eval-only needs 'eval' sets")
-        model = build_detector(cfg.model_size, cfg.checkpoint)
-        table = evaluate_epoch(model, cfg, eval_sets, cfg.output / "epoch-000")
-        return TrainResult(output=cfg.output, steps=0, epochs=0, best_ap=table.average.get("AP"),
-                           tables=[cfg.output / "epoch-000" / "table.md"], log=cfg.output / "epoch-000" / "table.json")
-    model = build_detector(cfg.model_size, last_dir if resume else cfg.checkpoint)
-    loss_fn = None
-    if cfg.loss == "nwd":
-        loss_fn = nwd_loss_function(cfg.input_size, cfg.nwd_constant, cfg.nwd_in_matcher)
-        model.loss_function = loss_fn
-    optimizer = torch.optim.AdamW(parameter_groups(model, cfg.lr, cfg.backbone_lr_factor, cfg.weight_decay),
-                                  lr=cfg.lr)
-    warmup = max(1, cfg.warmup_steps)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda step: min(1.0, (step + 1) / warmup))
-    generator = torch.Generator().manual_seed(cfg.seed)
-    loader = torch.utils.data.DataLoader(train_set, batch_size=cfg.batch_size, shuffle=True, collate_fn=collate,
-                                         num_workers=cfg.num_workers, generator=generator, drop_last=False)
-    model, optimizer, loader, scheduler = accelerator.prepare(model, optimizer, loader, scheduler)
-    ema = EMA(accelerator.unwrap_model(model), cfg.ema_decay, cfg.ema_warmup_steps) if cfg.ema_decay else None
-    step, start_epoch, best_ap = 0, 0, None
-    if resume:
-        state = torch.load(last_dir / "trainer_state.pt", weights_only=False)
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        step, start_epoch, best_ap = state["step"], state["epoch"], state.get("best_ap")
-        generator.set_state(state["generator"])
-        if ema is not None and state.get("ema") is not None:
-            ema.module.load_state_dict(state["ema"])
-            ema.updates = state["ema_updates"]
-    log_path = out / "log.jsonl"
-    out.mkdir(parents=True, exist_ok=True)
-    tables: list[Path] = []
-    epochs_done = start_epoch
-    done = cfg.max_steps is not None and step >= cfg.max_steps
-    with open(log_path, "a", encoding="utf-8") as log:
-        for epoch in range(start_epoch, cfg.epochs):
-            if done:
-                break
-            train_set.set_epoch(epoch)
-            model.train()
-            bar = tqdm(loader, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
-            t0 = time.perf_counter()
-            for batch in bar:
-                outputs = model(pixel_values=batch["pixel_values"], labels=batch["labels"])
-                accelerator.backward(outputs.loss)
-                if cfg.clip_grad_norm:
-                    accelerator.clip_grad_norm_(model.parameters(), cfg.clip_grad_norm)
-                optimizer.step()
-                scheduler.step()
-                optimizer.zero_grad()
-                if ema is not None:
-                    ema.update(accelerator.unwrap_model(model))
-                step += 1
-                if step % cfg.log_every == 0 and accelerator.is_main_process:
-                    terms = {k: float(v.detach()) for k, v in sorted(outputs.loss_dict.items())}
-                    rates = {g["name"].split("/")[0]: g["lr"] for g in optimizer.param_groups}
-                    entry = {"step": step, "epoch": epoch + 1, "loss": float(outputs.loss.detach()),
-                             "lr": rates.get("rest"), "lr_backbone": rates.get("backbone"),
-                             "seconds": round(time.perf_counter() - t0, 3), **terms}
-                    log.write(json.dumps(entry) + "\n")
-                    log.flush()
-                    bar.set_postfix(loss=f"{entry['loss']:.3f}")
-                t0 = time.perf_counter()
-                if cfg.max_steps is not None and step >= cfg.max_steps:
-                    done = True
-                    break
-            epochs_done = epoch + 1
-            scored = ema.module if ema is not None else accelerator.unwrap_model(model)
-            if accelerator.is_main_process:
-                table = evaluate_epoch(scored, cfg, eval_sets, out / f"epoch-{epoch + 1:03d}") if cfg.eval else None
-                ap = table.average.get("AP") if table is not None else None
-                if table is not None:
-                    tables.append(out / f"epoch-{epoch + 1:03d}" / "table.md")
-                    log.write(json.dumps({"epoch": epoch + 1, "step": step, "eval": table.to_dict()}) + "\n")
-                    log.flush()
-                if ap is not None and (best_ap is None or ap > best_ap):
-                    best_ap = ap
-                    _save(scored, optimizer, scheduler, generator, ema, step, epoch + 1, best_ap, best_dir)
-                    write_json(best_dir / "best.json", {"epoch": epoch + 1, "step": step, "weighted_AP": ap})
-                _save(scored, optimizer, scheduler, generator, ema, step, epoch + 1, best_ap, last_dir)
-    return TrainResult(output=out, steps=step, epochs=epochs_done, best_ap=best_ap, tables=tables, log=log_path)
-
-
-def _save(model, optimizer, scheduler, generator, ema, step: int, epoch: int, best_ap, folder: Path) -> None:
-    """A save_pretrained folder plus the optimizer state, written beside and moved in last."""
-    import shutil
-
-    import torch
-
-    tmp = folder.with_name(f".{folder.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    model.save_pretrained(tmp)
-    torch.save({"optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "step": step,
-                "epoch": epoch, "best_ap": best_ap, "generator": generator.get_state(),
-                "ema": ema.module.state_dict() if ema is not None else None,
-                "ema_updates": ema.updates if ema is not None else 0}, tmp / "trainer_state.pt")
-    old = folder.with_name(f".{folder.name}.old")
-    shutil.rmtree(old, ignore_errors=True)
-    if folder.exists():
-        folder.rename(old)
-    tmp.rename(folder)
-    shutil.rmtree(old, ignore_errors=True)
+    return run_training(DetectorTask(cfg), resume=resume, progress=progress, eval_only=eval_only)
 
 
 # ---------------------------------------------------------------- prediction and per-epoch evaluation
