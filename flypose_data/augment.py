@@ -152,10 +152,14 @@ class HorizontalFlipKeypoints(DualTransform):
 
 
 def top_down_matrix(bbox: Sequence[float], input_size: tuple[int, int] = (192, 256), padding: float = 1.25,
-                    scale: float = 1.0, rotation: float = 0.0, shift: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+                    scale: float = 1.0, rotation: float = 0.0, shift: tuple[float, float] = (0.0, 0.0),
+                    udp: bool = False) -> np.ndarray:
     """The ViTPose/mmpose crop: box centre, aspect ratio of `input_size` (w, h), `padding` x box.
 
     Returns the 2x3 matrix from image to crop coordinates. `shift` is a fraction of the crop size.
+    `udp` (unbiased data processing, as mmpose's UDP): the box centre lands on the crop's middle
+    pixel centre ((w - 1) / 2) and the box spans w - 1 pixel steps, so a mirrored crop is the
+    same crop mirrored, exactly (the pose model's flip test relies on it).
     """
     x, y, w, h = (float(v) for v in bbox)
     out_w, out_h = input_size
@@ -169,10 +173,11 @@ def top_down_matrix(bbox: Sequence[float], input_size: tuple[int, int] = (192, 2
     cy = y + bbox[3] / 2 + shift[1] * h
     theta = math.radians(rotation)
     c, s = math.cos(theta), math.sin(theta)
-    k = out_w / w  # uniform: w / h == out_w / out_h
+    k = (out_w - 1) / w if udp else out_w / w  # uniform: w / h == out_w / out_h
+    mid_x, mid_y = ((out_w - 1) / 2, (out_h - 1) / 2) if udp else (out_w / 2, out_h / 2)
     # crop = k * R(rotation) * (p - centre) + crop centre
-    return np.array([[k * c, k * s, out_w / 2 - k * (c * cx + s * cy)],
-                     [-k * s, k * c, out_h / 2 - k * (-s * cx + c * cy)]], np.float64)
+    return np.array([[k * c, k * s, mid_x - k * (c * cx + s * cy)],
+                     [-k * s, k * c, mid_y - k * (-s * cx + c * cy)]], np.float64)
 
 
 def invert_points(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
@@ -192,8 +197,9 @@ class TopDownAffine(DualTransform):
 
     def __init__(self, input_size: tuple[int, int] = (192, 256), padding: float = 1.25,
                  scale_range: tuple[float, float] = (1.0, 1.0), rotate_limit: float = 0.0,
-                 shift_limit: float = 0.0, border_value: int = 0, p: float = 1.0):
+                 shift_limit: float = 0.0, border_value: int = 0, udp: bool = False, p: float = 1.0):
         super().__init__(p=p)
+        self.udp = bool(udp)
         self.input_size = (int(input_size[0]), int(input_size[1]))
         self.padding = float(padding)
         self.scale_range = (float(scale_range[0]), float(scale_range[1]))
@@ -216,7 +222,7 @@ class TopDownAffine(DualTransform):
         rotation = self.py_random.uniform(-self.rotate_limit, self.rotate_limit) if self.rotate_limit else 0.0
         shift = (self.py_random.uniform(-self.shift_limit, self.shift_limit),
                  self.py_random.uniform(-self.shift_limit, self.shift_limit)) if self.shift_limit else (0.0, 0.0)
-        return {"matrix": top_down_matrix(bbox, self.input_size, self.padding, scale, rotation, shift)}
+        return {"matrix": top_down_matrix(bbox, self.input_size, self.padding, scale, rotation, shift, self.udp)}
 
     def apply(self, img: np.ndarray, matrix: np.ndarray, **params: Any) -> np.ndarray:
         out = cv2.warpAffine(img, matrix, self.input_size, flags=cv2.INTER_LINEAR,
@@ -230,7 +236,7 @@ class TopDownAffine(DualTransform):
         return _affine_points(keypoints, matrix)
 
     def get_transform_init_args_names(self) -> tuple[str, ...]:
-        return ("input_size", "padding", "scale_range", "rotate_limit", "shift_limit", "border_value")
+        return ("input_size", "padding", "scale_range", "rotate_limit", "shift_limit", "border_value", "udp")
 
 
 class AerialRotate(DualTransform):

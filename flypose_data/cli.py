@@ -403,6 +403,25 @@ def train_detector_cmd(config, resume, eval_only):
         click.echo(f"best weighted AP {res.best_score:.4f}: {res.output / 'checkpoints' / 'best'}")
 
 
+@train_group.command("pose")
+@click.argument("config", type=click.Path(path_type=Path))
+@click.option("--resume", is_flag=True, help="Continue the run in the config's output folder from checkpoints/last.")
+@click.option("--eval-only", is_flag=True, help="Evaluate the starting model (model.checkpoint) on the eval sets; no training.")
+def train_pose_cmd(config, resume, eval_only):
+    """ViTPose top-down on a build's pose set, evaluated per epoch on GT (and detected) boxes."""
+    from .train import require_train_extra
+
+    require_train_extra()
+    from .train.pose import train_pose
+
+    res = train_pose(config, resume=resume, progress=sys.stderr.isatty(), eval_only=eval_only)
+    click.echo(f"trained {res.steps} steps over {res.epochs} epoch(s); log {res.log}")
+    for t in res.tables:
+        click.echo(f"table {t}")
+    if res.best_score is not None and not eval_only:
+        click.echo(f"best weighted AP {res.best_score:.4f}: {res.output / 'checkpoints' / 'best'}")
+
+
 @main.group("export")
 def export_group() -> None:
     """A built set in the formats other trainers read."""

@@ -11,5 +11,7 @@ sources:
 outputs:
   train:
     include: [uav_human:train, coco_keypoints:train2017]
+  train-uav-human:           # the paper's finetuning set: UAV-Human v1 train alone
+    include: [uav_human:train]
   test-uav-human: {include: [uav_human:test]}
   val-coco: {include: [coco_keypoints:val2017]}

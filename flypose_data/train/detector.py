@@ -20,7 +20,6 @@ import numpy as np
 
 from ..core.built_set import BuiltSet
 from ..errors import FlyposeError
-from ..io import atomic_write_bytes, write_json
 from ..schema import read_checked_yaml
 from .loop import TrainConfig, TrainResult, run_training
 
@@ -225,25 +224,13 @@ def person_category_id(header: dict) -> int:
 
 def evaluate_epoch(model, cfg: DetectorConfig, eval_sets: dict[str, tuple[Any, Path, Path | None]], folder: Path):
     """Predictions and `eval --json` outputs per evaluation set, then the eval-table over them."""
-    import yaml
+    from .scoring import score_runs
 
-    from ..eval_table import format_markdown, run_suite
-    from ..evaluate import evaluate
-
-    folder.mkdir(parents=True, exist_ok=True)
-    sets = []
+    runs = []
     for spec in cfg.eval:
         data, gt_file, images_root = eval_sets[spec.key]
         preds = predict_set(model, data, cfg.input_size, cfg.resize, cfg.batch_size, cfg.score_threshold,
                             images_root)
-        pred_path = write_json(folder / f"predictions-{spec.key}.json", preds)
-        result = evaluate(gt_file, pred_path, "bbox", max_dets=cfg.max_dets)
-        write_json(folder / f"eval-{spec.key}.json", result.to_dict(), indent=True)
-        sets.append({"name": spec.name, "from": f"eval-{spec.key}.json", "average": spec.average})
-    suite = folder / "table.yaml"
-    atomic_write_bytes(suite, yaml.safe_dump({"name": f"{cfg.name} ({folder.name})", "type": "bbox",
-                                              "max_dets": cfg.max_dets, "sets": sets}, sort_keys=False).encode())
-    table = run_suite(suite)
-    atomic_write_bytes(folder / "table.md", (format_markdown(table) + "\n").encode())
-    write_json(folder / "table.json", table.to_dict(), indent=True)
+        runs.append((spec.key, spec.name, spec.average, gt_file, preds))
+    table, _ = score_runs(folder, f"{cfg.name} ({folder.name})", "bbox", runs, cfg.max_dets)
     return table

@@ -1,0 +1,516 @@
+"""`flypose-data train pose CONFIG.yaml`: ViTPose top-down on a build's pose sets, through the
+shared loop (`train.loop`), evaluated per epoch with this project's keypoint evaluator.
+
+HF transformers' VitPoseForPoseEstimation has no training path, no target encoder and no
+augmentation; this module supplies them.
+
+The crop convention (one for training, evaluation and prediction): `augment.top_down_matrix` with
+`udp=True`: the box, widened to the 192:256 aspect and times `padding` (1.25, the official
+recipe; the released FlyPose model runs with 1.1), spans the crop's w - 1 pixel steps and its
+centre lands on the crop's middle pixel centre; pixels are RGB on 0-1 with ImageNet mean/std.
+Heatmaps are 48x64 (stride 4) with heatmap = crop * (48 - 1) / (192 - 1) per axis (UDP), so a
+mirrored crop gives exactly mirrored heatmaps (the flip test averages them). Targets are
+Gaussians of sigma 2 at each keypoint; a keypoint's target weight is 1 where v > 0 and it lies in
+the heatmap, else 0. Decoding: the peak, refined to sub-pixel by a 3-point fit of the log-heatmap
+per axis (exact for a Gaussian), through the inverse warp back to the image.
+
+The loss is 0.5 x the mean of weight x (prediction - target)^2 (mmpose's KeypointMSELoss with
+target weights). A person's score is its box score times the mean of its keypoint scores (peak
+values) above `keypoint_threshold` (0.2), as mmpose; OKS-NMS (`nms_oks`, 0.9) per image before
+scoring.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..core.built_set import BuiltSet, load_with_images, read_image
+from ..core.keypoints import NUM_KEYPOINTS, OKS_SIGMAS, flip_permutation
+from ..errors import FlyposeError
+from ..io import read_json, write_json
+from ..schema import read_checked_yaml
+from .loop import TrainConfig, TrainResult, run_training
+
+INPUT_SIZE = (192, 256)       # crop (w, h)
+HEATMAP_SIZE = (48, 64)       # (w, h)
+MEAN = np.array([0.485, 0.456, 0.406], np.float32)
+STD = np.array([0.229, 0.224, 0.225], np.float32)
+UPPER_BODY = tuple(range(0, 11))  # nose, eyes, ears, shoulders, elbows, wrists (mmpose's half-body split)
+POSE_SIZES = {"tiny": (64, 2, 2), "s": (384, 12, 12), "b": (768, 12, 12), "l": (1024, 24, 16), "h": (1280, 32, 16)}
+
+
+# ---------------------------------------------------------------- targets and decoding
+
+
+def heatmap_scale(input_size: tuple[int, int] = INPUT_SIZE, heatmap_size: tuple[int, int] = HEATMAP_SIZE) -> np.ndarray:
+    """(sx, sy): crop coordinates to heatmap coordinates (UDP)."""
+    return np.array([(heatmap_size[0] - 1) / (input_size[0] - 1), (heatmap_size[1] - 1) / (input_size[1] - 1)])
+
+
+def encode_heatmaps(keypoints: np.ndarray, heatmap_size: tuple[int, int] = HEATMAP_SIZE,
+                    sigma: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian targets [K, H, W] and weights [K] for keypoints [K, 3] in heatmap coordinates."""
+    w, h = heatmap_size
+    xs, ys = np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)
+    k = len(keypoints)
+    targets = np.zeros((k, h, w), np.float32)
+    weights = np.zeros(k, np.float32)
+    for j, (x, y, v) in enumerate(keypoints):
+        if v <= 0 or not (0 <= x <= w - 1 and 0 <= y <= h - 1):
+            continue
+        gx = np.exp(-((xs - x) ** 2) / (2 * sigma ** 2))
+        gy = np.exp(-((ys - y) ** 2) / (2 * sigma ** 2))
+        targets[j] = gy[:, None] * gx[None, :]
+        weights[j] = 1.0
+    return targets, weights
+
+
+def decode_heatmaps(heatmaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keypoints [K, 2] in heatmap coordinates and scores [K] (peak values) from [K, H, W]."""
+    k, h, w = heatmaps.shape
+    flat = heatmaps.reshape(k, -1)
+    idx = flat.argmax(1)
+    scores = flat[np.arange(k), idx]
+    ys, xs = np.divmod(idx, w)
+    out = np.stack([xs, ys], 1).astype(np.float64)
+    for j in range(k):
+        x, y = int(xs[j]), int(ys[j])
+        row, col = heatmaps[j, y], heatmaps[j, :, x]
+        out[j, 0] += _refine(row, x)
+        out[j, 1] += _refine(col, y)
+    return out, scores.astype(np.float64)
+
+
+def _refine(line: np.ndarray, i: int) -> float:
+    """Sub-pixel offset of a peak at `i`: the vertex of the parabola through the log values of
+    three neighbouring pixels (i-1, i, i+1; at an edge the three nearest), which is exact for a
+    Gaussian; where the values are not positive, a quarter pixel towards the higher neighbour
+    (the classic rule). Clipped to half a pixel."""
+    n = len(line)
+    if n < 3:
+        return 0.0
+    a = min(max(i - 1, 0), n - 3)  # first of the three pixels
+    y0, y1, y2 = line[a], line[a + 1], line[a + 2]
+    if y0 > 0 and y1 > 0 and y2 > 0:
+        l0, l1, l2 = math.log(y0), math.log(y1), math.log(y2)
+        denom = l0 - 2 * l1 + l2
+        if denom < 0:
+            vertex = a + 1 + 0.5 * (l0 - l2) / denom
+            return float(np.clip(vertex - i, -0.5, 0.5))
+    if 0 < i < n - 1:
+        return 0.25 * float(np.sign(line[i + 1] - line[i - 1]))
+    return 0.0
+
+
+def flip_back(heatmaps: np.ndarray) -> np.ndarray:
+    """Heatmaps of a mirrored crop, mirrored back with left and right swapped ([..., K, H, W])."""
+    return heatmaps[..., flip_permutation(), :, ::-1]
+
+
+def crop_matrix(bbox, padding: float, input_size: tuple[int, int] = INPUT_SIZE) -> np.ndarray:
+    from ..augment import top_down_matrix
+
+    return top_down_matrix(bbox, input_size, padding, udp=True)
+
+
+def to_image(points_hm: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    """Heatmap coordinates back to the image through the crop's inverse warp."""
+    from ..augment import invert_points
+
+    return invert_points(points_hm / heatmap_scale(), matrix)
+
+
+def normalise(crop_rgb: np.ndarray) -> np.ndarray:
+    """[H, W, 3] uint8 RGB -> [3, H, W] float32, ImageNet mean/std."""
+    return ((crop_rgb.astype(np.float32) / 255.0 - MEAN) / STD).transpose(2, 0, 1)
+
+
+# ---------------------------------------------------------------- data
+
+
+def _persons(persons) -> list[tuple[int, int]]:
+    """(image row, annotation row) of each non-crowd person with a labelled keypoint."""
+    out = []
+    for r, a in enumerate(persons.annotation_records):
+        if a.get("iscrowd") or not persons.has_keypoints[r] or persons.image_index[r] < 0:
+            continue
+        if any(v > 0 for v in a["keypoints"][2::3]):
+            out.append((int(persons.image_index[r]), r))
+    return out
+
+
+class PoseDataset:
+    """`dataset[i]` -> {"pixel_values" [3, 256, 192], "targets" [17, 64, 48], "weights" [17]} for
+    the i-th person; augmentation seeded per (seed, epoch, index)."""
+
+    def __init__(self, data, *, images_root=None, padding: float = 1.25, augment: bool = True,
+                 downscale: tuple[float, float] | None = (0.05, 0.20), downscale_mode: str = "resolution",
+                 downscale_p: float = 0.5, scale_range: tuple[float, float] = (0.5, 1.5), rotate_limit: float = 40.0,
+                 shift_limit: float = 0.16, half_body_p: float = 0.3, sigma: float = 2.0, seed: int = 0):
+        self.persons, self.images = load_with_images(data, images_root)
+        self.samples = _persons(self.persons)
+        self.padding, self.sigma, self.seed, self.epoch = padding, sigma, seed, 0
+        self.augment, self.half_body_p = augment, half_body_p
+        self._transform_args = dict(downscale=downscale, downscale_mode=downscale_mode, downscale_p=downscale_p,
+                                    scale_range=scale_range, rotate_limit=rotate_limit, shift_limit=shift_limit)
+        self._transform = None
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def transform(self):
+        import albumentations as A
+
+        from ..augment import AerialDownscale, HorizontalFlipKeypoints, TopDownAffine, bbox_params, keypoint_params
+
+        if self._transform is None:
+            a = self._transform_args
+            steps = []
+            if self.augment:
+                steps.append(HorizontalFlipKeypoints(p=0.5))
+            steps.append(TopDownAffine(input_size=INPUT_SIZE, padding=self.padding,
+                                       scale_range=a["scale_range"] if self.augment else (1.0, 1.0),
+                                       rotate_limit=a["rotate_limit"] if self.augment else 0.0,
+                                       shift_limit=a["shift_limit"] if self.augment else 0.0, udp=True, p=1.0))
+            if self.augment and a["downscale"]:
+                steps.append(AerialDownscale(scale_range=tuple(a["downscale"]), mode=a["downscale_mode"],
+                                             p=a["downscale_p"]))
+            self._transform = A.Compose(steps, bbox_params=bbox_params(), keypoint_params=keypoint_params(),
+                                        save_applied_params=True)
+        return self._transform
+
+    def crop(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The augmented crop (RGB uint8 [256, 192, 3]) and its keypoints [17, 3] in crop coordinates."""
+        from ..augment import apply_to_annotations
+
+        k, r = self.samples[index]
+        im = self.persons.image_records[k]
+        ann = dict(self.persons.annotation_records[r])
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch, index]))
+        if self.augment and rng.random() < self.half_body_p:
+            ann["bbox"] = _half_body_box(np.asarray(ann["keypoints"], float).reshape(-1, 3), rng) or ann["bbox"]
+        img = read_image(self.images, im["file_name"])[:, :, ::-1]
+        transform = self.transform()
+        transform.set_random_seed(int(rng.integers(2 ** 31)))
+        out = apply_to_annotations(transform, np.ascontiguousarray(img), [ann])
+        kps = np.asarray(out.annotations[0]["keypoints"], np.float64).reshape(-1, 3) if out.annotations else \
+            np.zeros((NUM_KEYPOINTS, 3))
+        return out.image, kps
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        import torch
+
+        crop, kps = self.crop(index)
+        hm = kps.copy()
+        hm[:, :2] *= heatmap_scale()
+        targets, weights = encode_heatmaps(hm, HEATMAP_SIZE, self.sigma)
+        return {"pixel_values": torch.from_numpy(normalise(crop)), "targets": torch.from_numpy(targets),
+                "weights": torch.from_numpy(weights)}
+
+
+def _half_body_box(kps: np.ndarray, rng: np.random.Generator) -> list[float] | None:
+    """mmpose's half-body box: with 8 or more labelled points, the upper or the lower body's
+    labelled points, their box widened 1.5x; None when there are too few."""
+    labelled = kps[:, 2] > 0
+    if labelled.sum() < 8:
+        return None
+    upper = np.zeros(len(kps), bool)
+    upper[list(UPPER_BODY)] = True
+    part = labelled & (upper if rng.random() < 0.5 else ~upper)
+    if part.sum() < 2:
+        part = labelled & ~part if (labelled & ~part).sum() >= 2 else labelled
+    pts = kps[part, :2]
+    x0, y0 = pts.min(0)
+    x1, y1 = pts.max(0)
+    w, h = max(x1 - x0, 1.0) * 1.5, max(y1 - y0, 1.0) * 1.5
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    return [float(cx - w / 2), float(cy - h / 2), float(w), float(h)]
+
+
+def collate(batch: list[dict]) -> dict[str, Any]:
+    import torch
+
+    return {k: torch.stack([b[k] for b in batch]) for k in ("pixel_values", "targets", "weights")}
+
+
+def heatmap_loss(pred, targets, weights):
+    """0.5 * mean(weight * (pred - target)^2), weights per keypoint (mmpose's KeypointMSELoss)."""
+    return 0.5 * (((pred - targets) ** 2) * weights[:, :, None, None]).mean()
+
+
+# ---------------------------------------------------------------- model
+
+
+def pose_config(size: str):
+    from transformers import VitPoseBackboneConfig, VitPoseConfig
+
+    if size not in POSE_SIZES:
+        raise FlyposeError(f"model size {size!r}: choose one of {', '.join(POSE_SIZES)}, or give 'checkpoint: DIR'")
+    hidden, layers, heads = POSE_SIZES[size]
+    # explicit: a bare VitPoseConfig takes layer 4 of 12 and 2 labels (shared/notes/training.md)
+    backbone = VitPoseBackboneConfig(image_size=[INPUT_SIZE[1], INPUT_SIZE[0]], patch_size=[16, 16], hidden_size=hidden,
+                                     num_hidden_layers=layers, num_attention_heads=heads, out_indices=[layers])
+    return VitPoseConfig(backbone_config=backbone, num_labels=NUM_KEYPOINTS, use_simple_decoder=False)
+
+
+def build_pose_model(size: str | None = "s", checkpoint: str | Path | None = None):
+    from transformers import VitPoseForPoseEstimation
+
+    if checkpoint is not None:
+        path = Path(checkpoint)
+        if not (path / "config.json").is_file():
+            raise FlyposeError(f"checkpoint {path}: no config.json; give a folder written by save_pretrained")
+        return VitPoseForPoseEstimation.from_pretrained(path, local_files_only=True)
+    return VitPoseForPoseEstimation(pose_config(size or "s"))
+
+
+def layer_decay_groups(model, lr: float, weight_decay: float, layer_decay: float) -> list[dict]:
+    """AdamW groups with layer-wise decay: layer i of L gets lr * decay^(L + 1 - i) (embeddings 0,
+    the head L + 1); no weight decay on norms, biases and position embeddings."""
+    layers = model.config.backbone_config.num_hidden_layers
+    groups: dict[tuple[int, bool], list] = {}
+    for name, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        if name.startswith("backbone.embeddings"):
+            layer = 0
+        elif name.startswith("backbone.encoder.layer."):
+            layer = int(name.split(".")[3]) + 1
+        else:
+            layer = layers + 1
+        no_decay = p.ndim <= 1 or "norm" in name or name.endswith(".bias") or "position_embeddings" in name
+        groups.setdefault((layer, no_decay), []).append(p)
+    return [{"params": ps, "lr": lr * layer_decay ** (layers + 1 - layer), "weight_decay": 0.0 if nd else weight_decay,
+             "name": f"layer{layer}{'/no_decay' if nd else ''}"} for (layer, nd), ps in sorted(groups.items())]
+
+
+# ---------------------------------------------------------------- prediction and evaluation
+
+
+def predict_poses(model, data, boxes: list[dict] | None = None, *, images_root=None, padding: float = 1.25,
+                  flip_test: bool = True, keypoint_threshold: float = 0.2, nms_oks: float | None = 0.9,
+                  batch_size: int = 16) -> list[dict]:
+    """COCO keypoint results: one per box (the ground truth's non-crowd persons when `boxes` is
+    None, score 1; else COCO box results, their score), OKS-NMS per image."""
+    import torch
+
+    persons, images = load_with_images(data, images_root)
+    by_id = {im["id"]: im for im in persons.image_records}
+    cat_id = next((c["id"] for c in persons.header.get("categories") or [] if c.get("name") == "person"), 1)
+    if boxes is None:
+        boxes = [{"image_id": a["image_id"], "bbox": a["bbox"], "score": 1.0} for a in persons.annotation_records
+                 if not a.get("iscrowd") and a["image_id"] in by_id]
+    device = next(model.parameters()).device
+    model.eval()
+    results: list[dict] = []
+    order = sorted(range(len(boxes)), key=lambda i: boxes[i]["image_id"])
+    cache: dict[int, np.ndarray] = {}
+    for start in range(0, len(order), batch_size):
+        chunk = [boxes[i] for i in order[start:start + batch_size]]
+        crops, matrices = [], []
+        for b in chunk:
+            img = cache.get(b["image_id"])
+            if img is None:
+                cache.clear()
+                img = cache[b["image_id"]] = read_image(images, by_id[b["image_id"]]["file_name"])[:, :, ::-1]
+            m = crop_matrix(b["bbox"], padding)
+            crops.append(_warp(img, m))
+            matrices.append(m)
+        x = torch.from_numpy(np.stack([normalise(c) for c in crops])).to(device)
+        with torch.no_grad():
+            hm = model(pixel_values=x).heatmaps.float().cpu().numpy()
+            if flip_test:
+                flipped = model(pixel_values=torch.flip(x, dims=[3])).heatmaps.float().cpu().numpy()
+                hm = (hm + flip_back(flipped)) / 2
+        for b, m, h in zip(chunk, matrices, hm):
+            pts, scores = decode_heatmaps(h)
+            xy = to_image(pts, m)
+            confident = scores[scores > keypoint_threshold]
+            score = float(b.get("score", 1.0)) * (float(confident.mean()) if len(confident) else 0.0)
+            kps = np.concatenate([xy, scores[:, None]], 1).ravel()
+            results.append({"image_id": b["image_id"], "category_id": cat_id,
+                            "keypoints": [round(float(v), 3) for v in kps], "score": round(score, 6),
+                            "bbox": [round(float(v), 2) for v in b["bbox"]]})
+    return oks_nms(results, nms_oks) if nms_oks else results
+
+
+def _warp(img: np.ndarray, matrix: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.warpAffine(np.ascontiguousarray(img), matrix, INPUT_SIZE, flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def oks_nms(results: list[dict], threshold: float) -> list[dict]:
+    """Per image, greedy by score: drop a result whose OKS with a kept one exceeds `threshold`
+    (mmpose's oks_nms; areas from the boxes, every keypoint counted)."""
+    var = (2 * np.asarray(OKS_SIGMAS)) ** 2
+    by_image: dict[int, list[dict]] = {}
+    for r in results:
+        by_image.setdefault(r["image_id"], []).append(r)
+    kept: list[dict] = []
+    for rs in by_image.values():
+        rs = sorted(rs, key=lambda r: -r["score"])
+        pts = np.asarray([r["keypoints"] for r in rs], np.float64).reshape(len(rs), -1, 3)[:, :, :2]
+        areas = np.asarray([r["bbox"][2] * r["bbox"][3] for r in rs], np.float64)
+        alive = np.ones(len(rs), bool)
+        for i in range(len(rs)):
+            if not alive[i]:
+                continue
+            kept.append(rs[i])
+            d2 = ((pts[i + 1:] - pts[i]) ** 2).sum(-1)
+            e = d2 / var / ((areas[i] + areas[i + 1:])[:, None] / 2 + np.spacing(1)) / 2
+            oks = np.exp(-e).mean(1)
+            alive[i + 1:] &= oks <= threshold
+    return kept
+
+
+@dataclass
+class PoseEvalSpec:
+    key: str
+    name: str
+    set: str | None = None
+    build: Path | None = None
+    file: Path | None = None
+    images: Path | None = None
+    detections: Path | None = None      # COCO box results for this set: also scored on detected boxes
+    det_score_threshold: float = 0.0
+    average: bool = True
+
+    def open(self, default_build: Path) -> tuple[Any, Path, Path | None]:
+        if self.file is not None:
+            if not self.file.is_file():
+                raise FlyposeError(f"evaluation set {self.name!r}: {self.file} not found")
+            return self.file, self.file, self.images
+        built = BuiltSet(self.build or default_build, self.set)
+        return built, built.file, None
+
+
+@dataclass
+class PoseConfig(TrainConfig):
+    """A pose training config (schemas/train-pose.schema.json)."""
+
+    eval: list[PoseEvalSpec] = field(default_factory=list)
+    model_size: str | None = "s"
+    augment: str | None = "standard"
+    padding: float = 1.25
+    sigma: float = 2.0
+    downscale: tuple[float, float] | None = (0.05, 0.20)
+    downscale_mode: str = "resolution"
+    downscale_p: float = 0.5
+    scale_range: tuple[float, float] = (0.5, 1.5)
+    rotate_limit: float = 40.0
+    shift_limit: float = 0.16
+    half_body_p: float = 0.3
+    layer_decay: float = 0.9
+    flip_test: bool = True
+    keypoint_threshold: float = 0.2
+    nms_oks: float | None = 0.9
+    name: str = "pose"
+
+    @classmethod
+    def load(cls, path: str | Path) -> "PoseConfig":
+        path = Path(path)
+        data = read_checked_yaml(path, "train-pose")
+        base = path.resolve().parent
+        common = TrainConfig.common({**data, "augment": None}, path, None, False)
+        common["model_size"] = common["model_size"] or "s"
+        own = {k: data[k] for k in ("padding", "sigma", "downscale_mode", "downscale_p", "rotate_limit",
+                                    "shift_limit", "half_body_p", "layer_decay", "flip_test", "keypoint_threshold",
+                                    "nms_oks") if k in data}
+        for k in ("downscale", "scale_range"):
+            if k in data:
+                own[k] = tuple(data[k]) if data[k] else None
+        evals = []
+        for e in data.get("eval", []):
+            e = {"set": e} if isinstance(e, str) else e
+            key = e.get("set") or _key(e["name"])
+            evals.append(PoseEvalSpec(
+                key=key, name=e.get("name", key), set=e.get("set"),
+                build=(base / e["build"]).resolve() if e.get("build") else None,
+                file=(base / e["file"]).resolve() if e.get("file") else None,
+                images=(base / e["images"]).resolve() if e.get("images") else None,
+                detections=(base / e["detections"]).resolve() if e.get("detections") else None,
+                det_score_threshold=e.get("det_score_threshold", 0.0), average=e.get("average", True)))
+        return cls(**{**common, "augment": data.get("augment", "standard")}, eval=evals, **own)
+
+
+def _key(name: str) -> str:
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "set"
+
+
+class PoseTask:
+    def __init__(self, cfg: PoseConfig):
+        self.cfg = cfg
+        self.eval_sets: dict[str, tuple[Any, Path, Path | None]] = {}
+
+    @property
+    def has_eval(self) -> bool:
+        return bool(self.cfg.eval)
+
+    def check_eval_sets(self) -> None:
+        self.eval_sets = {e.key: e.open(self.cfg.build) for e in self.cfg.eval}
+        for e in self.cfg.eval:
+            if e.detections is not None and not e.detections.is_file():
+                raise FlyposeError(f"{self.cfg.path}: detections {e.detections} of set {e.name!r} not found")
+
+    def build_model(self, checkpoint: Path | None):
+        return build_pose_model(self.cfg.model_size, checkpoint)
+
+    def train_dataset(self):
+        c = self.cfg
+        return PoseDataset(BuiltSet(c.build, c.train), padding=c.padding, augment=c.augment not in (None, "none"),
+                           downscale=c.downscale, downscale_mode=c.downscale_mode, downscale_p=c.downscale_p,
+                           scale_range=c.scale_range, rotate_limit=c.rotate_limit, shift_limit=c.shift_limit,
+                           half_body_p=c.half_body_p, sigma=c.sigma, seed=c.seed)
+
+    def collate(self, batch: list) -> Any:
+        return collate(batch)
+
+    def loss(self, model, batch):
+        pred = model(pixel_values=batch["pixel_values"]).heatmaps
+        loss = heatmap_loss(pred, batch["targets"], batch["weights"])
+        return loss, {"loss_heatmap": loss}
+
+    def parameter_groups(self, model) -> list[dict]:
+        return layer_decay_groups(model, self.cfg.lr, self.cfg.weight_decay, self.cfg.layer_decay)
+
+    def evaluate(self, model, folder: Path) -> tuple[float | None, dict[str, Any]]:
+        from .scoring import score_runs
+
+        if not self.cfg.eval:
+            raise FlyposeError(f"{self.cfg.path}: no 'eval' sets to evaluate on")
+        c = self.cfg
+        runs = []
+        for spec in c.eval:
+            data, gt_file, images_root = self.eval_sets[spec.key]
+            kw = dict(images_root=images_root, padding=c.padding, flip_test=c.flip_test,
+                      keypoint_threshold=c.keypoint_threshold, nms_oks=c.nms_oks, batch_size=c.batch_size)
+            runs.append((f"{spec.key}-gt-boxes", f"{spec.name} (GT boxes)", spec.average, gt_file,
+                         predict_poses(model, data, None, **kw)))
+            if spec.detections is not None:
+                dets = [d for d in read_json(spec.detections) if d.get("score", 0) >= spec.det_score_threshold]
+                runs.append((f"{spec.key}-det-boxes", f"{spec.name} (detected boxes)", spec.average, gt_file,
+                             predict_poses(model, data, dets, **kw)))
+        table, results = score_runs(folder, f"{c.name} ({folder.name})", "keypoints", runs, max_dets=None)
+        per_keypoint = {key: r.per_keypoint for key, r in results.items()}
+        write_json(folder / "per_keypoint.json", per_keypoint, indent=True)
+        return table.average.get("AP"), {"eval": {**table.to_dict(), "per_keypoint": per_keypoint},
+                                         "table": folder / "table.md"}
+
+
+def train_pose(config: PoseConfig | str | Path, resume: bool = False, progress: bool = False,
+               eval_only: bool = False) -> TrainResult:
+    cfg = config if isinstance(config, PoseConfig) else PoseConfig.load(config)
+    return run_training(PoseTask(cfg), resume=resume, progress=progress, eval_only=eval_only)
+
