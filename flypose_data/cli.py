@@ -454,6 +454,17 @@ def export_rtdetr_cmd(train_set, val_set, output):
     click.echo(f"wrote {export_rtdetr_config(train_set, output, val=val_set)}")
 
 
+@export_group.command("mmpose-config")
+@click.argument("train_set", type=click.Path(path_type=Path))
+@click.option("--val", "val_set", type=click.Path(path_type=Path), help="A built pose set to validate on.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
+def export_mmpose_cmd(train_set, val_set, output):
+    """An mmpose 1.x top-down dataset config (Python) over built pose sets."""
+    from .export import export_mmpose_config
+
+    click.echo(f"wrote {export_mmpose_config(train_set, output, val=val_set)}")
+
+
 @main.group("release")
 def release_group() -> None:
     """Build, verify and diff FlyPose-104 releases."""

@@ -1,5 +1,5 @@
-"""Exports of a built set for trainers users already run: YOLO folders and the official
-RT-DETRv2 repository's dataset config.
+"""Exports of a built set for trainers users already run: YOLO folders, the official
+RT-DETRv2 repository's dataset config, and an mmpose 1.x top-down dataset config.
 
 YOLO has no ignore regions: a don't-care box either is filled with the image's mean colour in an
 exported copy of its image (`dont_care="fill"`, the default, the same rule the training wrapper
@@ -129,6 +129,73 @@ def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, i
     return ExportResult(out, len(names), n_persons, n_regions, n_region_images, dont_care, len(listing))
 
 
+def image_folder(built: BuiltSet, out: Path) -> Path:
+    """One folder the set's file_names are relative to: the build's --link/--copy tree, or a link
+    tree made in `out`/images."""
+    if built.images_dir is not None and built.images_dir.is_dir():
+        return built.images_dir.resolve()
+    folder = out / "images"
+    for name, path in zip(built.load().file_names, built.image_paths()):
+        if path is not None and path.is_file():
+            _link(path, folder / name)
+    return folder.resolve()
+
+
+def export_mmpose_config(train: str | Path, out: str | Path, val: str | Path | None = None) -> Path:
+    """An mmpose 1.x top-down dataset config (Python) over built pose sets: CocoDataset in
+    topdown mode, the set files as `ann_file`, one image folder, the UDP heatmap codec at
+    192x256 / 48x64 with sigma 2 and mmpose's standard top-down pipelines. Merge it into a model
+    config (`_base_`), or copy the parts you need."""
+    out = Path(out)
+    sets = {"train": BuiltSet.open(train)}
+    if val is not None:
+        sets["val"] = BuiltSet.open(val)
+    roots = {role: image_folder(bs, out) for role, bs in sets.items()}
+    lines = [
+        "# mmpose 1.x top-down dataset config over flypose-data built sets (flypose-data export mmpose-config).",
+        "# Don't-care (iscrowd) regions: mmpose's CocoDataset skips iscrowd annotations as persons.",
+        "dataset_type = 'CocoDataset'",
+        "data_mode = 'topdown'",
+        "codec = dict(type='UDPHeatmap', input_size=(192, 256), heatmap_size=(48, 64), sigma=2)",
+        "train_pipeline = [",
+        "    dict(type='LoadImage'),",
+        "    dict(type='GetBBoxCenterScale'),",
+        "    dict(type='RandomFlip', direction='horizontal'),",
+        "    dict(type='RandomHalfBody'),",
+        "    dict(type='RandomBBoxTransform'),",
+        "    dict(type='TopdownAffine', input_size=codec['input_size'], use_udp=True),",
+        "    dict(type='GenerateTarget', encoder=codec),",
+        "    dict(type='PackPoseInputs'),",
+        "]",
+        "val_pipeline = [",
+        "    dict(type='LoadImage'),",
+        "    dict(type='GetBBoxCenterScale'),",
+        "    dict(type='TopdownAffine', input_size=codec['input_size'], use_udp=True),",
+        "    dict(type='PackPoseInputs'),",
+        "]",
+        "train_dataloader = dict(",
+        "    batch_size=64, num_workers=4, persistent_workers=True, sampler=dict(type='DefaultSampler', shuffle=True),",
+        f"    dataset=dict(type=dataset_type, data_root={str(roots['train'])!r}, data_mode=data_mode,",
+        f"                 ann_file={str(sets['train'].file.resolve())!r}, data_prefix=dict(img=''),",
+        "                 pipeline=train_pipeline))",
+    ]
+    if "val" in sets:
+        ann = str(sets["val"].file.resolve())
+        lines += [
+            "val_dataloader = dict(",
+            "    batch_size=32, num_workers=4, persistent_workers=True, drop_last=False,",
+            "    sampler=dict(type='DefaultSampler', shuffle=False, round_up=False),",
+            f"    dataset=dict(type=dataset_type, data_root={str(roots['val'])!r}, data_mode=data_mode,",
+            f"                 ann_file={ann!r}, data_prefix=dict(img=''), test_mode=True, pipeline=val_pipeline))",
+            "test_dataloader = val_dataloader",
+            f"val_evaluator = dict(type='CocoMetric', ann_file={ann!r})",
+            "test_evaluator = val_evaluator",
+        ]
+    path = out / "flypose_pose_dataset.py"
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    return path
+
+
 def export_rtdetr_config(train: str | Path, out: str | Path, val: str | Path | None = None) -> Path:
     """The official RT-DETRv2 repository's dataset yaml (configs/dataset/coco_detection.yml shape)
     over built sets: one image folder (the build's --link/--copy tree, or a link tree made here),
@@ -138,16 +205,7 @@ def export_rtdetr_config(train: str | Path, out: str | Path, val: str | Path | N
     sets = {"train": BuiltSet.open(train)}
     if val is not None:
         sets["val"] = BuiltSet.open(val)
-    folders = {}
-    for role, bs in sets.items():
-        if bs.images_dir is not None and bs.images_dir.is_dir():
-            folders[role] = bs.images_dir.resolve()
-            continue
-        folder = out / "images"
-        for name, path in zip(bs.load().file_names, bs.image_paths()):
-            if path is not None and path.is_file():
-                _link(path, folder / name)
-        folders[role] = folder.resolve()
+    folders = {role: image_folder(bs, out) for role, bs in sets.items()}
     for role, bs in sets.items():
         cats = bs.load().header.get("categories") or []
         if [c.get("id") for c in cats if c.get("name") == "person"] != [1]:

@@ -211,3 +211,33 @@ def test_pose_configs_load_and_the_paper_recipe_is_a_config():
     assert paper.downscale == (0.05, 0.20) and ablation.downscale is None
     assert paper.padding == 1.25 and paper.layer_decay == ablation.layer_decay and paper.epochs == ablation.epochs
     assert paper.model_size == "s" and paper.checkpoint is not None
+
+
+def test_export_mmpose_config_is_python_with_paths_that_exist(sample, tmp_path):
+    res = CliRunner().invoke(main, ["export", "mmpose-config", str(sample / "test-pose.json"), "--val",
+                                    str(sample / "test-pose.json"), "-o", str(tmp_path / "mm")])
+    assert res.exit_code == 0, res.output
+    scope: dict = {}
+    exec(compile((tmp_path / "mm/flypose_pose_dataset.py").read_text(), "cfg", "exec"), {"dict": dict}, scope)
+    assert scope["codec"] == {"type": "UDPHeatmap", "input_size": (192, 256), "heatmap_size": (48, 64), "sigma": 2}
+    for key in ("train_dataloader", "val_dataloader"):
+        ds = scope[key]["dataset"]
+        ann = json.loads(Path(ds["ann_file"]).read_text())
+        assert ds["data_mode"] == "topdown" and all((Path(ds["data_root"]) / im["file_name"]).is_file()
+                                                    for im in ann["images"])
+    assert scope["val_evaluator"]["type"] == "CocoMetric"
+
+
+def test_pose_is_scored_on_a_detector_checkpoints_boxes(sample, tmp_path):
+    from flypose_data.train.models import build_detector
+
+    det_dir = tmp_path / "det"
+    build_detector("tiny").save_pretrained(det_dir)
+    config = _config(tmp_path, sample, eval=[{"set": "test-pose", "name": "pose",
+                                              "detector": {"checkpoint": str(det_dir), "input_size": 160}}])
+    res = CliRunner().invoke(main, ["train", "pose", str(config), "--eval-only"])
+    assert res.exit_code == 0, res.output
+    table = json.loads((tmp_path / "run/epoch-000/table.json").read_text())
+    assert [s["name"] for s in table["sets"]] == ["pose (GT boxes)", "pose (detected boxes)"]
+    preds = json.loads((tmp_path / "run/epoch-000/predictions-test-pose-det-boxes.json").read_text())
+    assert preds and all(len(p["keypoints"]) == 51 for p in preds)

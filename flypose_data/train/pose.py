@@ -382,6 +382,7 @@ class PoseEvalSpec:
     file: Path | None = None
     images: Path | None = None
     detections: Path | None = None      # COCO box results for this set: also scored on detected boxes
+    detector: dict | None = None        # or a detector checkpoint run on it: {checkpoint, input_size, resize}
     det_score_threshold: float = 0.0
     average: bool = True
 
@@ -439,6 +440,8 @@ class PoseConfig(TrainConfig):
                 file=(base / e["file"]).resolve() if e.get("file") else None,
                 images=(base / e["images"]).resolve() if e.get("images") else None,
                 detections=(base / e["detections"]).resolve() if e.get("detections") else None,
+                detector={**e["detector"], "checkpoint": (base / e["detector"]["checkpoint"]).resolve()}
+                if e.get("detector") else None,
                 det_score_threshold=e.get("det_score_threshold", 0.0), average=e.get("average", True)))
         return cls(**{**common, "augment": data.get("augment", "standard")}, eval=evals, **own)
 
@@ -460,9 +463,22 @@ class PoseTask:
 
     def check_eval_sets(self) -> None:
         self.eval_sets = {e.key: e.open(self.cfg.build) for e in self.cfg.eval}
+        self.detections: dict[str, list[dict]] = {}
         for e in self.cfg.eval:
-            if e.detections is not None and not e.detections.is_file():
-                raise FlyposeError(f"{self.cfg.path}: detections {e.detections} of set {e.name!r} not found")
+            if e.detections is not None:
+                if not e.detections.is_file():
+                    raise FlyposeError(f"{self.cfg.path}: detections {e.detections} of set {e.name!r} not found")
+                self.detections[e.key] = read_json(e.detections)
+            elif e.detector is not None:  # the boxes of a trained detector, predicted once
+                from .detector import predict_set
+                from .models import build_detector
+
+                size = e.detector.get("input_size", 1280)
+                data, _, images_root = self.eval_sets[e.key]
+                self.detections[e.key] = predict_set(
+                    build_detector(checkpoint=e.detector["checkpoint"]), data,
+                    (size, size) if isinstance(size, int) else tuple(size), e.detector.get("resize", "plain"),
+                    images_root=images_root)
 
     def build_model(self, checkpoint: Path | None):
         return build_pose_model(self.cfg.model_size, checkpoint)
@@ -498,8 +514,8 @@ class PoseTask:
                       keypoint_threshold=c.keypoint_threshold, nms_oks=c.nms_oks, batch_size=c.batch_size)
             runs.append((f"{spec.key}-gt-boxes", f"{spec.name} (GT boxes)", spec.average, gt_file,
                          predict_poses(model, data, None, **kw)))
-            if spec.detections is not None:
-                dets = [d for d in read_json(spec.detections) if d.get("score", 0) >= spec.det_score_threshold]
+            if spec.key in self.detections:
+                dets = [d for d in self.detections[spec.key] if d.get("score", 0) >= spec.det_score_threshold]
                 runs.append((f"{spec.key}-det-boxes", f"{spec.name} (detected boxes)", spec.average, gt_file,
                              predict_poses(model, data, dets, **kw)))
         table, results = score_runs(folder, f"{c.name} ({folder.name})", "keypoints", runs, max_dets=None)
