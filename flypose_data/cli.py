@@ -465,6 +465,58 @@ def export_mmpose_cmd(train_set, val_set, output):
     click.echo(f"wrote {export_mmpose_config(train_set, output, val=val_set)}")
 
 
+@export_group.command("onnx")
+@click.argument("checkpoint", type=click.Path(path_type=Path))
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
+@click.option("--input-size", type=int, default=1280, show_default=True, help="Detector input side (the released one: 1280).")
+def export_onnx_cmd(checkpoint, output, input_size):
+    """A detector or pose checkpoint as ONNX with the released FlyPose models' contract, checked with onnxruntime."""
+    from .train import require_train_extra
+
+    require_train_extra()
+    from .train.onnx_export import export_onnx
+
+    res = export_onnx(checkpoint, output, input_size=input_size)
+    click.echo(f"wrote {res['output']} ({res['kind']}; onnxruntime vs PyTorch max difference "
+               + ", ".join(f"{d:.1e}" for d in res["max_abs_diff"]) + ")")
+
+
+@main.command("predict")
+@click.argument("source")
+@click.option("--detector", "detector_path", type=click.Path(path_type=Path), help="A detector checkpoint folder or .onnx.")
+@click.option("--pose", "pose_path", type=click.Path(path_type=Path), help="A pose checkpoint folder or .onnx.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="COCO results .json.")
+@click.option("--render", "render_out", type=click.Path(path_type=Path), help="Overlays: a folder of PNGs, or a video file for a video source.")
+@click.option("--images-root", type=click.Path(path_type=Path), help="For a COCO file that is not a built set.")
+@click.option("--det-threshold", type=float, default=0.7, show_default=True)
+@click.option("--nms", "nms_iou", type=float, default=0.3, show_default=True, help="IoU of the NMS after the detector.")
+@click.option("--kpt-threshold", type=float, default=0.2, show_default=True)
+@click.option("--det-size", type=int, default=1280, show_default=True, help="Input side of a detector checkpoint.")
+@click.option("--padding", type=float, default=1.1, show_default=True, help="Pose crop padding (the released model: 1.1).")
+@click.option("--flip-test", is_flag=True, help="Average each crop with its mirror (slower).")
+@click.option("--max-frames", type=int, help="Stop after N frames (streams run until Ctrl-C otherwise).")
+@click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
+def predict_cmd(source, detector_path, pose_path, output, render_out, images_root, det_threshold, nms_iou,
+                kpt_threshold, det_size, padding, flip_test, max_frames, device):
+    """Detector then pose on SOURCE: an image, a folder, a COCO file or built set, a video, or a stream URL."""
+    from .io import check_outputs, write_json
+    from .predict.models import load_detector, load_pose
+    from .predict.pipeline import is_stream, predict
+
+    check_outputs({"-o": output}, {} if is_stream(source) else {"SOURCE": source})
+    detector = load_detector(detector_path, det_size, device) if detector_path else None
+    pose = load_pose(pose_path, device, padding=padding, flip_test=flip_test) if pose_path else None
+    res = predict(source, detector, pose, images_root=images_root, det_threshold=det_threshold, nms_iou=nms_iou,
+                  kpt_threshold=kpt_threshold, max_frames=max_frames, render=render_out)
+    write_json(output, res.results)
+    frames_path = output.with_name(output.stem + ".frames.json")
+    write_json(frames_path, {"source": source, "frames": res.frames, "dropped_frames": res.dropped_frames}, indent=True)
+    fps = len(res.frames) / res.seconds if res.seconds else 0.0
+    behind = f", {res.dropped_frames} stream frame(s) dropped while behind" if res.dropped_frames else ""
+    click.echo(f"{len(res.frames)} frame(s), {len(res.results)} {res.kind} result(s) in {res.seconds:.1f} s "
+               f"({fps:.1f} frames/s{behind}); wrote {output} and {frames_path}")
+
+
 @main.group("release")
 def release_group() -> None:
     """Build, verify and diff FlyPose-104 releases."""

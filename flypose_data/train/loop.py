@@ -148,9 +148,9 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
     import torch
     from accelerate import Accelerator
     from tqdm import tqdm
-    from transformers.utils import logging as hf_logging
+    from .models import quiet_hub_bars
 
-    hf_logging.disable_progress_bar()  # its 'Writing model shards' bar on every checkpoint
+    quiet_hub_bars()
     cfg = task.cfg
     out = cfg.output
     last_dir, best_dir = out / "checkpoints" / "last", out / "checkpoints" / "best"

@@ -53,9 +53,18 @@ def build_detector(size: str | None = None, checkpoint: str | Path | None = None
         if not (path / "config.json").is_file():
             raise FlyposeError(f"checkpoint {path}: no config.json; give a folder written by save_pretrained "
                                "(a training run's checkpoints/best or last)")
+        quiet_hub_bars()
         return RTDetrV2ForObjectDetection.from_pretrained(path, local_files_only=True)
     return RTDetrV2ForObjectDetection(detector_config(size or "s"))
 
 
 def parameter_count(model) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+def quiet_hub_bars() -> None:
+    """transformers' 'Loading weights' and 'Writing model shards' bars, off: they print on every
+    checkpoint and model load, progress bars of our own stay."""
+    from transformers.utils import logging as hf_logging
+
+    hf_logging.disable_progress_bar()

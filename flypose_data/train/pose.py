@@ -268,6 +268,9 @@ def build_pose_model(size: str | None = "s", checkpoint: str | Path | None = Non
         path = Path(checkpoint)
         if not (path / "config.json").is_file():
             raise FlyposeError(f"checkpoint {path}: no config.json; give a folder written by save_pretrained")
+        from .models import quiet_hub_bars
+
+        quiet_hub_bars()
         return VitPoseForPoseEstimation.from_pretrained(path, local_files_only=True)
     return VitPoseForPoseEstimation(pose_config(size or "s"))
 

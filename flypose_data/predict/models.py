@@ -1,0 +1,153 @@
+"""The detector and pose backends of `predict`: a checkpoint folder from `train` (torch) or an ONNX
+file (onnxruntime only: a user with the released FlyPose ONNX files needs no torch).
+
+Contracts (shared/notes/flypose-public.md; `export onnx` writes the same):
+- detector ONNX: inputs `images` float32 [1, 3, H, W], the whole frame plain-resized to the model's
+  input, in OpenCV's BGR order, values / 255, no mean/std, and `orig_target_sizes` int64
+  [[orig_w, orig_h]]; outputs `labels` [1, Q] (person 0), `boxes` [1, Q, 4] xyxy in original
+  pixels, `scores` [1, Q]. (A checkpoint trained here takes RGB: the exported graph flips the
+  channels itself, so both kinds are fed BGR alike.)
+- pose ONNX: one input float32 [N, 3, 256, 192], RGB with ImageNet mean/std (the released
+  model's 0-255 mean/std are the same numbers x 255); one output, heatmaps [N, 17, 64, 48]. The
+  crop and the decoding are `train.pose`'s (one convention for training, evaluation and here);
+  the released model runs with padding 1.1, the default of `predict`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import FlyposeError
+
+
+def _session(path: Path):
+    try:
+        import onnxruntime as ort
+    except ImportError:
+        raise FlyposeError("ONNX models need onnxruntime: pip install 'flypose-data[predict]'") from None
+    try:
+        return ort.InferenceSession(str(path), providers=ort.get_available_providers())
+    except Exception as exc:  # onnxruntime raises its own Fail/InvalidGraph
+        raise FlyposeError(f"{path}: onnxruntime could not load it ({str(exc).splitlines()[0]})") from None
+
+
+class OnnxDetector:
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.session = _session(self.path)
+        names = [i.name for i in self.session.get_inputs()]
+        if names[:2] != ["images", "orig_target_sizes"]:
+            raise FlyposeError(f"{self.path}: a detector ONNX takes 'images' and 'orig_target_sizes' (the released "
+                               f"FlyPose contract), this one takes {names}")
+        shape = self.session.get_inputs()[0].shape
+        self.input_size = (int(shape[2]), int(shape[3])) if all(isinstance(v, int) for v in shape[2:]) else (1280, 1280)
+
+    def __call__(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import cv2
+
+        h, w = frame_bgr.shape[:2]
+        x = cv2.resize(frame_bgr, (self.input_size[1], self.input_size[0]), interpolation=cv2.INTER_LINEAR)
+        x = (x.astype(np.float32) / 255.0).transpose(2, 0, 1)[None]
+        labels, boxes, scores = self.session.run(None, {"images": x, "orig_target_sizes": np.array([[w, h]], np.int64)})
+        keep = labels[0] == 0
+        return boxes[0][keep].astype(np.float64), scores[0][keep].astype(np.float64)
+
+
+class TorchDetector:
+    """A `train detector` checkpoint, run as its training saw frames: RGB, plain resize, / 255."""
+
+    def __init__(self, checkpoint: str | Path, input_size: int = 1280, device: str = "cpu"):
+        from ..train.models import build_detector
+
+        self.model = build_detector(checkpoint=checkpoint).to(device).eval()
+        self.input_size, self.device = (input_size, input_size), device
+
+    def __call__(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import cv2
+        import torch
+
+        h, w = frame_bgr.shape[:2]
+        x = cv2.resize(frame_bgr[:, :, ::-1], (self.input_size[1], self.input_size[0]), interpolation=cv2.INTER_LINEAR)
+        x = torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1))).float().div_(255.0)[None].to(self.device)
+        with torch.no_grad():
+            out = self.model(pixel_values=x)
+        scores = out.logits[0, :, 0].sigmoid().float().cpu().numpy().astype(np.float64)
+        b = out.pred_boxes[0].float().cpu().numpy().astype(np.float64)
+        xyxy = np.stack([(b[:, 0] - b[:, 2] / 2) * w, (b[:, 1] - b[:, 3] / 2) * h,
+                         (b[:, 0] + b[:, 2] / 2) * w, (b[:, 1] + b[:, 3] / 2) * h], 1)
+        return xyxy, scores
+
+
+class PoseModel:
+    """Crops of every box of a frame in one batch through the model; keypoints in image pixels."""
+
+    def __init__(self, run, padding: float = 1.1, flip_test: bool = False):
+        self.run, self.padding, self.flip_test = run, padding, flip_test
+
+    def __call__(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
+        from ..train.pose import _warp, crop_matrix, decode_heatmaps, flip_back, normalise, to_image
+
+        if not len(boxes_xywh):
+            return np.zeros((0, 17, 3))
+        matrices = [crop_matrix(b, self.padding) for b in boxes_xywh]
+        # warp the BGR frame and turn only the crops to RGB: no copy of the whole frame
+        x = np.stack([normalise(_warp(frame_bgr, m)[:, :, ::-1]) for m in matrices]).astype(np.float32)
+        hm = self.run(x)
+        if self.flip_test:
+            hm = (hm + flip_back(self.run(np.ascontiguousarray(x[..., ::-1])))) / 2
+        out = np.zeros((len(boxes_xywh), hm.shape[1], 3))
+        for i, (m, h) in enumerate(zip(matrices, hm)):
+            pts, scores = decode_heatmaps(h)
+            out[i, :, :2] = to_image(pts, m)
+            out[i, :, 2] = scores
+        return out
+
+
+def onnx_pose(path: str | Path, **kw: Any) -> PoseModel:
+    session = _session(Path(path))
+    name = session.get_inputs()[0].name
+    return PoseModel(lambda x: session.run(None, {name: x})[0], **kw)
+
+
+def torch_pose(checkpoint: str | Path, device: str = "cpu", **kw: Any) -> PoseModel:
+    import torch
+
+    from ..train.pose import build_pose_model
+
+    model = build_pose_model(checkpoint=checkpoint).to(device).eval()
+
+    def run(x: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return model(pixel_values=torch.from_numpy(x).to(device)).heatmaps.float().cpu().numpy()
+
+    return PoseModel(run, **kw)
+
+
+def load_detector(path: str | Path, input_size: int = 1280, device: str = "cpu"):
+    path = Path(path)
+    if path.suffix.lower() == ".onnx":
+        return OnnxDetector(path)
+    _require_checkpoint(path, "rt_detr_v2", "--detector")
+    return TorchDetector(path, input_size, device)
+
+
+def load_pose(path: str | Path, device: str = "cpu", **kw: Any) -> PoseModel:
+    path = Path(path)
+    if path.suffix.lower() == ".onnx":
+        return onnx_pose(path, **kw)
+    _require_checkpoint(path, "vitpose", "--pose")
+    return torch_pose(path, device, **kw)
+
+
+def _require_checkpoint(path: Path, kind: str, option: str) -> None:
+    import json
+
+    cfg = path / "config.json"
+    if not cfg.is_file():
+        raise FlyposeError(f"{option} {path}: neither an .onnx file nor a checkpoint folder (no config.json)")
+    model_type = json.loads(cfg.read_text()).get("model_type")
+    if model_type != kind:
+        raise FlyposeError(f"{option} {path}: a {model_type} checkpoint, {option} takes a {kind} one")
