@@ -189,3 +189,27 @@ def test_a_stream_runs_on_the_latest_frames_and_counts_the_dropped_ones(models, 
     assert len(processed) + side["dropped_frames"] == 200 and side["dropped_frames"] > 0
     assert "dropped while behind" in res.output
     assert {r["image_id"] for r in json.loads(out.read_text())} == set(processed)
+
+
+def test_a_trained_detector_exports_though_top_k_meets_tied_scores(sample, tmp_path):
+    """After training, encoder positions whose anchors leave the image (their features zeroed)
+    score exactly alike at the top-k boundary; PyTorch and onnxruntime pick different ones among
+    them. The check pairs the other queries one to one and allows only the tied ones to differ."""
+    import yaml
+
+    from flypose_data.train.detector import train_detector
+    from flypose_data.train.onnx_export import _tied_queries
+
+    cfg = tmp_path / "t.yaml"
+    cfg.write_text(yaml.safe_dump({"build": str(sample), "train": "train", "output": str(tmp_path / "run"),
+                                   "model": {"size": "tiny"}, "input_size": 320, "epochs": 1, "batch_size": 2,
+                                   "lr": 0.0005, "warmup_steps": 4, "ema": {"decay": 0.99, "warmup_steps": 4},
+                                   "loss": "nwd", "nwd_constant": 3.2}))
+    train_detector(cfg)
+    best = tmp_path / "run/checkpoints/last"
+    res = CliRunner().invoke(main, ["export", "onnx", str(best), "-o", str(tmp_path / "d.onnx"), "--input-size", "320"])
+    assert res.exit_code == 0, res.output
+    model = build_detector(checkpoint=best).eval()
+    with torch.no_grad():
+        tied = _tied_queries(model, torch.rand(1, 3, 320, 320))
+    assert tied > 0  # the case this test is for: tied queries at the boundary, and still an export

@@ -75,6 +75,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int = 1280,
             graph.eval()  # the exporter restores the training flag it found: make sure
             with torch.no_grad():
                 ref = [t.numpy() for t in graph(x, sizes)]
+                tied = _tied_queries(graph.model, x)
             feeds = {"images": x.numpy(), "orig_target_sizes": sizes.numpy()}
             scale = 1920.0  # boxes are in pixels: the tolerance is relative to the frame
         elif kind == "vitpose":
@@ -97,8 +98,42 @@ def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int = 1280,
         got = session.run(None, feeds)
         diffs = [float(np.abs(a.astype(np.float64) - b.astype(np.float64)).max()) / (scale if i == 1 else 1.0)
                  if kind == "rt_detr_v2" else float(np.abs(a - b).max()) for i, (a, b) in enumerate(zip(got, ref))]
+        if kind == "rt_detr_v2" and max(diffs) > TOLERANCE and tied:
+            diffs = _matched_diffs(got, ref, scale, tied)
         if max(diffs) > TOLERANCE:
             raise FlyposeError(f"{checkpoint}: the ONNX graph differs from PyTorch by {max(diffs):.2e} (more than "
                                f"{TOLERANCE}); not written")
         atomic_write_bytes(out, path.read_bytes())
     return {"kind": kind, "max_abs_diff": diffs, "output": str(out)}
+
+
+def _tied_queries(model, x) -> int:
+    """How many of the decoder's queries were picked among equal encoder scores at the top-k
+    boundary. Positions whose anchors leave the image have their features zeroed, so they score
+    exactly alike; which of them top-k takes is the runtime's choice (PyTorch and onnxruntime
+    differ), and so are those queries' boxes."""
+    import torch
+
+    out = model(pixel_values=x.flip(1))
+    enc = out.enc_outputs_class[0].max(-1).values
+    top = torch.topk(enc, model.config.num_queries)
+    kth = top.values[-1]
+    if int((enc == kth).sum()) <= int((top.values == kth).sum()):
+        return 0  # no tie across the boundary: the selection is unambiguous
+    return int((top.values == kth).sum())
+
+
+def _matched_diffs(got: list, ref: list, scale: float, tied: int) -> list[float]:
+    """Differences after pairing each PyTorch query with its onnxruntime twin (same score and box):
+    up to `tied` queries may have no twin, as they were chosen among equals differently."""
+    labels, boxes, scores = (np.asarray(a[0], np.float64) for a in got)
+    r_labels, r_boxes, r_scores = (np.asarray(a[0], np.float64) for a in ref)
+    cost = np.abs(r_boxes[:, None, :] - boxes[None]).max(-1) / scale + np.abs(r_scores[:, None] - scores[None])
+    best = cost.argmin(1)
+    matched = cost[np.arange(len(best)), best] <= TOLERANCE
+    if (~matched).sum() > tied:
+        return [float(cost.min(1).max())]
+    ok = np.flatnonzero(matched)
+    return [float(np.abs(labels[best[ok]] - r_labels[ok]).max(initial=0)),
+            float(np.abs(boxes[best[ok]] - r_boxes[ok]).max(initial=0)) / scale,
+            float(np.abs(scores[best[ok]] - r_scores[ok]).max(initial=0))]
