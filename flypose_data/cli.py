@@ -494,10 +494,11 @@ def export_onnx_cmd(checkpoint, output, input_size):
 @click.option("--det-size", type=int, default=1280, show_default=True, help="Input side of a detector checkpoint.")
 @click.option("--padding", type=float, default=1.1, show_default=True, help="Pose crop padding (the released model: 1.1).")
 @click.option("--flip-test", is_flag=True, help="Average each crop with its mirror (slower).")
+@click.option("--batch", type=int, default=64, show_default=True, help="Most person crops per pose call.")
 @click.option("--max-frames", type=int, help="Stop after N frames (streams run until Ctrl-C otherwise).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 def predict_cmd(source, detector_path, pose_path, output, render_out, images_root, det_threshold, nms_iou,
-                kpt_threshold, det_size, padding, flip_test, max_frames, device):
+                kpt_threshold, det_size, padding, flip_test, batch, max_frames, device):
     """Detector then pose on SOURCE: an image, a folder, a COCO file or built set, a video, or a stream URL."""
     from .io import check_outputs, write_json
     from .predict.models import load_detector, load_pose
@@ -505,7 +506,7 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
 
     check_outputs({"-o": output}, {} if is_stream(source) else {"SOURCE": source})
     detector = load_detector(detector_path, det_size, device) if detector_path else None
-    pose = load_pose(pose_path, device, padding=padding, flip_test=flip_test) if pose_path else None
+    pose = load_pose(pose_path, device, padding=padding, flip_test=flip_test, batch=batch) if pose_path else None
     res = predict(source, detector, pose, images_root=images_root, det_threshold=det_threshold, nms_iou=nms_iou,
                   kpt_threshold=kpt_threshold, max_frames=max_frames, render=render_out)
     write_json(output, res.results)

@@ -213,3 +213,16 @@ def test_a_trained_detector_exports_though_top_k_meets_tied_scores(sample, tmp_p
     with torch.no_grad():
         tied = _tied_queries(model, torch.rand(1, 3, 320, 320))
     assert tied > 0  # the case this test is for: tied queries at the boundary, and still an export
+
+
+def test_pose_batches_give_the_same_keypoints(models, sample, tmp_path):
+    outs = []
+    for batch in ("1", "64"):
+        path = tmp_path / f"b{batch}.json"
+        res = CliRunner().invoke(main, ["predict", str(sample / "test-pose.json"), "--pose", str(models["pose_onnx"]),
+                                        "--batch", batch, "-o", str(path)])
+        assert res.exit_code == 0, res.output
+        outs.append(json.loads(path.read_text()))
+    assert len(outs[0]) == len(outs[1]) > 1
+    for a, b in zip(*outs):
+        assert np.allclose(a["keypoints"], b["keypoints"], atol=1e-2)

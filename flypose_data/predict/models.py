@@ -84,26 +84,32 @@ class TorchDetector:
 class PoseModel:
     """Crops of every box of a frame in one batch through the model; keypoints in image pixels."""
 
-    def __init__(self, run, padding: float = 1.1, flip_test: bool = False):
-        self.run, self.padding, self.flip_test = run, padding, flip_test
+    def __init__(self, run, padding: float = 1.1, flip_test: bool = False, batch: int = 64):
+        self.run, self.padding, self.flip_test, self.batch = run, padding, flip_test, max(1, batch)
 
     def __call__(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
-        from ..train.pose import _warp, crop_matrix, decode_heatmaps, flip_back, normalise, to_image
+        from ..train.pose import _warp, crop_matrix, decode_heatmaps, normalise, to_image
 
         if not len(boxes_xywh):
             return np.zeros((0, 17, 3))
         matrices = [crop_matrix(b, self.padding) for b in boxes_xywh]
         # warp the BGR frame and turn only the crops to RGB: no copy of the whole frame
         x = np.stack([normalise(_warp(frame_bgr, m)[:, :, ::-1]) for m in matrices]).astype(np.float32)
-        hm = self.run(x)
-        if self.flip_test:
-            hm = (hm + flip_back(self.run(np.ascontiguousarray(x[..., ::-1])))) / 2
+        hm = np.concatenate([self._heatmaps(x[i:i + self.batch]) for i in range(0, len(x), self.batch)])
         out = np.zeros((len(boxes_xywh), hm.shape[1], 3))
         for i, (m, h) in enumerate(zip(matrices, hm)):
             pts, scores = decode_heatmaps(h)
             out[i, :, :2] = to_image(pts, m)
             out[i, :, 2] = scores
         return out
+
+    def _heatmaps(self, x: np.ndarray) -> np.ndarray:
+        from ..train.pose import flip_back
+
+        hm = self.run(x)
+        if self.flip_test:
+            hm = (hm + flip_back(self.run(np.ascontiguousarray(x[..., ::-1])))) / 2
+        return hm
 
 
 def onnx_pose(path: str | Path, **kw: Any) -> PoseModel:
