@@ -31,3 +31,61 @@ def size_arguments(images: int, **counts: int) -> argparse.Namespace:
         ap.add_argument(f"--{name}", type=int, default=default)
     ap.add_argument("--workdir", type=Path, help="where the generated data goes (default: the temp folder)")
     return ap.parse_args()
+
+
+def machine_line() -> str:
+    """What the figures were measured on: CPU, cores, GPU, torch."""
+    import os
+    import platform
+
+    import torch
+
+    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
+    return f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GPU {gpu}, torch {torch.__version__}"
+
+
+def training_arguments(frames: int, steps: int):
+    """--gpu, --frames, --workers, --steps for the training benchmarks; prints the machine line.
+    Returns (args, gpu): gpu is True when --gpu was asked for and a CUDA device is there."""
+    import os
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--gpu", action="store_true", help="the S model on the GPU")
+    ap.add_argument("--frames", type=int, default=frames)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=steps)
+    args = ap.parse_args()
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    import torch
+
+    print(machine_line())
+    if args.gpu and not torch.cuda.is_available():
+        raise SystemExit("--gpu: no CUDA device here")
+    return args
+
+
+def time_steps(model, loss_of, clip: float, steps: int, device: str, lr: float = 1e-4) -> tuple[float, str]:
+    """Median seconds of a full training step (forward under autocast on GPU, backward, clip,
+    AdamW) after two warm-up steps, and the peak GPU memory as text ('' on CPU)."""
+    import time
+
+    import torch
+
+    opt = torch.optim.AdamW(model.parameters(), lr=lr)
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    times = []
+    for i in range(steps + 2):
+        t = time.perf_counter()
+        with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=device == "cuda"):
+            loss = loss_of(model)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), clip)
+        opt.step()
+        opt.zero_grad()
+        if device == "cuda":
+            torch.cuda.synchronize()
+        if i >= 2:
+            times.append(time.perf_counter() - t)
+    mem = f", peak {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB" if device == "cuda" else ""
+    return sorted(times)[len(times) // 2], mem

@@ -10,12 +10,13 @@ figures only; the machine is named in the output.
 
 from __future__ import annotations
 
-import argparse
-import os
-import platform
 import tempfile
 import time
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _util import time_steps, training_arguments  # noqa: E402
 
 
 def _frames(root: Path, n: int) -> Path:
@@ -62,49 +63,18 @@ def step_figures(size_name: str, input_size: int, batch: int, steps: int, device
     torch.manual_seed(0)
     model = build_detector(size_name).to(device).train()
     model.loss_function = nwd_loss_function((input_size, input_size))
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     x = torch.rand(batch, 3, input_size, input_size, device=device)
     labels = [{"class_labels": torch.zeros(20, dtype=torch.int64, device=device),
                "boxes": torch.rand(20, 4, device=device) * 0.1 + torch.tensor([0.45, 0.45, 0.01, 0.01], device=device)}
               for _ in range(batch)]
-    times = []
-    if device == "cuda":
-        torch.cuda.reset_peak_memory_stats()
-    for i in range(steps + 2):
-        t = time.perf_counter()
-        with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=device == "cuda"):
-            out = model(pixel_values=x, labels=labels)
-        out.loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 0.1)
-        opt.step()
-        opt.zero_grad()
-        if device == "cuda":
-            torch.cuda.synchronize()
-        if i >= 2:  # two warm-up steps
-            times.append(time.perf_counter() - t)
-    times.sort()
-    med = times[len(times) // 2]
-    mem = f", peak {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB" if device == "cuda" else ""
+    med, mem = time_steps(model, lambda m: m(pixel_values=x, labels=labels).loss, 0.1, steps, device)
     print(f"step    {size_name} ({parameter_count(model) / 1e6:.2f} M params) {input_size}x{input_size} batch {batch} "
           f"on {device}: median {med:.3f} s/step over {steps}, {batch / med:.1f} images/s{mem}")
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--gpu", action="store_true", help="RT-DETRv2-S at 1280 on the GPU")
-    ap.add_argument("--frames", type=int, default=48)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=10)
-    args = ap.parse_args()
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    import torch
-
-    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GPU {gpu}, "
-          f"torch {torch.__version__}")
+    args = training_arguments(frames=48, steps=10)
     if args.gpu:
-        if not torch.cuda.is_available():
-            raise SystemExit("--gpu: no CUDA device here")
         step_figures("s", 1280, 8, args.steps, "cuda")
         step_figures("s", 1280, 16, args.steps, "cuda")
         return

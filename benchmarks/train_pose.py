@@ -11,12 +11,13 @@ albumentations. Both run in `--workers` loader processes. Prints figures only.
 
 from __future__ import annotations
 
-import argparse
-import os
-import platform
 import tempfile
 import time
+import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _util import time_steps, training_arguments  # noqa: E402
 
 
 def _frames(root: Path, n: int) -> Path:
@@ -91,47 +92,19 @@ def step_figures(size: str, batch: int, steps: int, device: str) -> None:
 
     torch.manual_seed(0)
     model = build_pose_model(size).to(device).train()
-    opt = torch.optim.AdamW(model.parameters(), lr=5e-4)
     x = torch.rand(batch, 3, 256, 192, device=device)
     t_hm = torch.rand(batch, 17, 64, 48, device=device)
     w = torch.ones(batch, 17, device=device)
-    times = []
-    if device == "cuda":
-        torch.cuda.reset_peak_memory_stats()
-    for i in range(steps + 2):
-        t = time.perf_counter()
-        with torch.autocast(device_type=device, dtype=torch.bfloat16, enabled=device == "cuda"):
-            loss = heatmap_loss(model(pixel_values=x).heatmaps.float(), t_hm, w)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
-        opt.zero_grad()
-        if device == "cuda":
-            torch.cuda.synchronize()
-        if i >= 2:
-            times.append(time.perf_counter() - t)
-    med = sorted(times)[len(times) // 2]
+    med, mem = time_steps(model, lambda m: heatmap_loss(m(pixel_values=x).heatmaps.float(), t_hm, w), 1.0, steps,
+                          device, lr=5e-4)
     params = sum(p.numel() for p in model.parameters()) / 1e6
-    mem = f", peak {torch.cuda.max_memory_allocated() / 2**30:.2f} GiB" if device == "cuda" else ""
     print(f"step    ViTPose-{size} ({params:.2f} M params) 256x192 batch {batch} on {device}: median {med:.3f} s/step, "
           f"{batch / med:.1f} images/s{mem}")
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--gpu", action="store_true")
-    ap.add_argument("--frames", type=int, default=16)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=6)
-    args = ap.parse_args()
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    import torch
-
-    gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GPU {gpu}, torch {torch.__version__}")
+    args = training_arguments(frames=16, steps=6)
     if args.gpu:
-        if not torch.cuda.is_available():
-            raise SystemExit("--gpu: no CUDA device here")
         step_figures("s", 64, args.steps, "cuda")
         return
     from flypose_data.train.pose import PoseDataset

@@ -384,42 +384,43 @@ def train_group() -> None:
     """Train the paper's models on built sets (needs the [train] extra: torch, transformers)."""
 
 
-@train_group.command("detector")
-@click.argument("config", type=click.Path(path_type=Path))
-@click.option("--resume", is_flag=True, help="Continue the run in the config's output folder from checkpoints/last.")
-@click.option("--eval-only", is_flag=True, help="Evaluate the starting model (model.checkpoint) on the eval sets; no training.")
-def train_detector_cmd(config, resume, eval_only):
-    """RT-DETRv2 (GIoU or NWD loss) on a build's train set, evaluated per epoch on its test sets."""
+def _train(kind: str, config: Path, resume: bool, eval_only: bool) -> None:
     from .train import require_train_extra
 
     require_train_extra()
-    from .train.detector import train_detector
-
-    res = train_detector(config, resume=resume, progress=sys.stderr.isatty(), eval_only=eval_only)
+    if kind == "detector":
+        from .train.detector import train_detector as run
+    else:
+        from .train.pose import train_pose as run
+    res = run(config, resume=resume, progress=sys.stderr.isatty(), eval_only=eval_only)
     click.echo(f"trained {res.steps} steps over {res.epochs} epoch(s); log {res.log}")
     for t in res.tables:
         click.echo(f"table {t}")
     if res.best_score is not None and not eval_only:
         click.echo(f"best weighted AP {res.best_score:.4f}: {res.output / 'checkpoints' / 'best'}")
+
+
+_RESUME = click.option("--resume", is_flag=True, help="Continue the run in the config's output folder from checkpoints/last.")
+_EVAL_ONLY = click.option("--eval-only", is_flag=True,
+                          help="Evaluate the starting model (model.checkpoint) on the eval sets; no training.")
+
+
+@train_group.command("detector")
+@click.argument("config", type=click.Path(path_type=Path))
+@_RESUME
+@_EVAL_ONLY
+def train_detector_cmd(config, resume, eval_only):
+    """RT-DETRv2 (GIoU or NWD loss) on a build's train set, evaluated per epoch on its test sets."""
+    _train("detector", config, resume, eval_only)
 
 
 @train_group.command("pose")
 @click.argument("config", type=click.Path(path_type=Path))
-@click.option("--resume", is_flag=True, help="Continue the run in the config's output folder from checkpoints/last.")
-@click.option("--eval-only", is_flag=True, help="Evaluate the starting model (model.checkpoint) on the eval sets; no training.")
+@_RESUME
+@_EVAL_ONLY
 def train_pose_cmd(config, resume, eval_only):
     """ViTPose top-down on a build's pose set, evaluated per epoch on GT (and detected) boxes."""
-    from .train import require_train_extra
-
-    require_train_extra()
-    from .train.pose import train_pose
-
-    res = train_pose(config, resume=resume, progress=sys.stderr.isatty(), eval_only=eval_only)
-    click.echo(f"trained {res.steps} steps over {res.epochs} epoch(s); log {res.log}")
-    for t in res.tables:
-        click.echo(f"table {t}")
-    if res.best_score is not None and not eval_only:
-        click.echo(f"best weighted AP {res.best_score:.4f}: {res.output / 'checkpoints' / 'best'}")
+    _train("pose", config, resume, eval_only)
 
 
 @main.group("export")
@@ -443,26 +444,24 @@ def export_yolo_cmd(dataset, images_root, dont_care, copy, output):
     click.echo(export_yolo(dataset, output, images_root=images_root, dont_care=dont_care, copy=copy).summary())
 
 
-@export_group.command("rtdetr-config")
-@click.argument("train_set", type=click.Path(path_type=Path))
-@click.option("--val", "val_set", type=click.Path(path_type=Path), help="A built set to validate on.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
-def export_rtdetr_cmd(train_set, val_set, output):
-    """The official RT-DETRv2 repository's dataset yaml over built sets (num_classes 1)."""
-    from .export import export_rtdetr_config
+def _config_export(name: str, what: str, help_text: str):
+    """`export rtdetr-config` and `export mmpose-config`: TRAIN_SET [--val SET] -o DIR."""
+    def command(train_set, val_set, output):
+        from . import export
 
-    click.echo(f"wrote {export_rtdetr_config(train_set, output, val=val_set)}")
+        click.echo(f"wrote {getattr(export, name)(train_set, output, val=val_set)}")
+
+    command.__doc__ = help_text
+    command = click.option("-o", "--output", type=click.Path(path_type=Path), required=True)(command)
+    command = click.option("--val", "val_set", type=click.Path(path_type=Path), help=f"A built {what} to validate on.")(command)
+    command = click.argument("train_set", type=click.Path(path_type=Path))(command)
+    return command
 
 
-@export_group.command("mmpose-config")
-@click.argument("train_set", type=click.Path(path_type=Path))
-@click.option("--val", "val_set", type=click.Path(path_type=Path), help="A built pose set to validate on.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
-def export_mmpose_cmd(train_set, val_set, output):
-    """An mmpose 1.x top-down dataset config (Python) over built pose sets."""
-    from .export import export_mmpose_config
-
-    click.echo(f"wrote {export_mmpose_config(train_set, output, val=val_set)}")
+export_group.command("rtdetr-config")(_config_export(
+    "export_rtdetr_config", "set", "The official RT-DETRv2 repository's dataset yaml over built sets (num_classes 1)."))
+export_group.command("mmpose-config")(_config_export(
+    "export_mmpose_config", "pose set", "An mmpose 1.x top-down dataset config (Python) over built pose sets."))
 
 
 @export_group.command("onnx")

@@ -77,3 +77,13 @@ def manipal_split(tmp_path: Path) -> Path:
     root = tmp_path / "manipal_test"
     lay_out(sorted((DATA / "manipal_uav").glob("*.txt")), root / "Test Labels", root / "Test Samples", ".png", (1280, 720))
     return root
+
+
+@pytest.fixture(scope="session")
+def built_sample(tmp_path_factory) -> Path:
+    """recipes/sample.yaml built once per test session (the training and predict tests read it)."""
+    from flypose_data.build import build
+
+    out = tmp_path_factory.mktemp("built") / "sample"
+    build(Path(__file__).resolve().parents[1] / "recipes/sample.yaml", out)
+    return out

@@ -12,7 +12,6 @@ import pytest
 import torch  # test dependencies (the [train] extra): missing ones fail, never skip
 from click.testing import CliRunner
 
-from flypose_data.build import build
 from flypose_data.cli import main
 from flypose_data.predict.pipeline import nms
 from flypose_data.train.models import build_detector
@@ -34,11 +33,9 @@ def models(tmp_path_factory) -> dict[str, Path]:
     return {"det": root / "det", "pose": root / "pose", "det_onnx": root / "det.onnx", "pose_onnx": root / "pose.onnx"}
 
 
-@pytest.fixture(scope="module")
-def sample(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("build") / "sample"
-    build(REPO / "recipes/sample.yaml", out)
-    return out
+@pytest.fixture
+def sample(built_sample) -> Path:
+    return built_sample
 
 
 def test_onnx_files_have_the_released_contract_and_match_pytorch(models):

@@ -14,7 +14,6 @@ import torch  # a test dependency (the [train] extra): a missing one fails, neve
 import yaml
 from click.testing import CliRunner
 
-from flypose_data.build import build
 from flypose_data.cli import main
 from flypose_data.core import BuiltSet
 from flypose_data.train import nwd
@@ -26,11 +25,9 @@ from flypose_data.train.nwd import nwd_loss_function
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def sample(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("build") / "sample"
-    build(REPO / "recipes/sample.yaml", out)
-    return out
+@pytest.fixture
+def sample(built_sample) -> Path:
+    return built_sample
 
 
 def test_nwd_against_a_hand_computation():

@@ -22,31 +22,9 @@ from ..core.built_set import BuiltSet
 from ..errors import FlyposeError
 from ..schema import read_checked_yaml
 from .loop import TrainConfig, TrainResult, run_training
+from .scoring import EvalSpec, file_key
 
 LOSSES = ("giou", "nwd")
-
-
-@dataclass
-class EvalSpec:
-    """One evaluation set: a set of the config's build (or of another `build`), or a COCO `file`
-    with its `images` folder (FlyPose-104's annotations.json, say)."""
-
-    key: str                       # names its files under epoch-NNN/
-    name: str
-    average: bool = True
-    set: str | None = None
-    build: Path | None = None
-    file: Path | None = None
-    images: Path | None = None
-
-    def open(self, default_build: Path) -> tuple[Any, Path, Path | None]:
-        """(data for DetectionDataset, its ground-truth file, images root or None)."""
-        if self.file is not None:
-            if not self.file.is_file():
-                raise FlyposeError(f"evaluation set {self.name!r}: {self.file} not found")
-            return self.file, self.file, self.images
-        built = BuiltSet(self.build or default_build, self.set)
-        return built, built.file, None
 
 
 @dataclass
@@ -90,16 +68,11 @@ def _eval_spec(entry: Any, base: Path) -> EvalSpec:
     if "file" in entry:
         file = (base / entry["file"]).resolve()
         key = entry.get("name", file.stem)
-        return EvalSpec(key=_safe_key(key), name=entry.get("name", key), average=entry.get("average", True),
+        return EvalSpec(key=file_key(key), name=entry.get("name", key), average=entry.get("average", True),
                         file=file, images=(base / entry["images"]).resolve() if entry.get("images") else None)
     return EvalSpec(key=entry["set"], name=entry.get("name", entry["set"]), average=entry.get("average", True),
                     set=entry["set"], build=(base / entry["build"]).resolve() if entry.get("build") else None)
 
-
-def _safe_key(name: str) -> str:
-    import re
-
-    return re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "set"
 
 
 def parameter_groups(model, lr: float, backbone_factor: float, weight_decay: float) -> list[dict]:

@@ -35,6 +35,7 @@ from ..errors import FlyposeError
 from ..io import read_json, write_json
 from ..schema import read_checked_yaml
 from .loop import TrainConfig, TrainResult, run_training
+from .scoring import EvalSpec, file_key
 
 INPUT_SIZE = (192, 256)       # crop (w, h)
 HEATMAP_SIZE = (48, 64)       # (w, h)
@@ -377,25 +378,13 @@ def oks_nms(results: list[dict], threshold: float) -> list[dict]:
 
 
 @dataclass
-class PoseEvalSpec:
-    key: str
-    name: str
-    set: str | None = None
-    build: Path | None = None
-    file: Path | None = None
-    images: Path | None = None
-    detections: Path | None = None      # COCO box results for this set: also scored on detected boxes
-    detector: dict | None = None        # or a detector checkpoint run on it: {checkpoint, input_size, resize}
-    det_score_threshold: float = 0.0
-    average: bool = True
+class PoseEvalSpec(EvalSpec):
+    """An evaluation set, scored on its ground-truth boxes and, with `detections` (COCO box
+    results) or a `detector` checkpoint ({checkpoint, input_size, resize}), on detected boxes."""
 
-    def open(self, default_build: Path) -> tuple[Any, Path, Path | None]:
-        if self.file is not None:
-            if not self.file.is_file():
-                raise FlyposeError(f"evaluation set {self.name!r}: {self.file} not found")
-            return self.file, self.file, self.images
-        built = BuiltSet(self.build or default_build, self.set)
-        return built, built.file, None
+    detections: Path | None = None
+    detector: dict | None = None
+    det_score_threshold: float = 0.0
 
 
 @dataclass
@@ -436,7 +425,7 @@ class PoseConfig(TrainConfig):
         evals = []
         for e in data.get("eval", []):
             e = {"set": e} if isinstance(e, str) else e
-            key = e.get("set") or _key(e["name"])
+            key = e.get("set") or file_key(e["name"])
             evals.append(PoseEvalSpec(
                 key=key, name=e.get("name", key), set=e.get("set"),
                 build=(base / e["build"]).resolve() if e.get("build") else None,
@@ -448,11 +437,6 @@ class PoseConfig(TrainConfig):
                 det_score_threshold=e.get("det_score_threshold", 0.0), average=e.get("average", True)))
         return cls(**{**common, "augment": data.get("augment", "standard")}, eval=evals, **own)
 
-
-def _key(name: str) -> str:
-    import re
-
-    return re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "set"
 
 
 class PoseTask:

@@ -4,10 +4,43 @@ is exactly what `flypose-data eval` and `eval-table` give on them."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..core.built_set import BuiltSet
+from ..errors import FlyposeError
 from ..io import atomic_write_bytes, write_json
+
+
+@dataclass
+class EvalSpec:
+    """One evaluation set: a set of the config's build (or of another `build`), or a COCO `file`
+    with its `images` folder (FlyPose-104's annotations.json, say)."""
+
+    key: str                       # names its files under epoch-NNN/
+    name: str
+    average: bool = True
+    set: str | None = None
+    build: Path | None = None
+    file: Path | None = None
+    images: Path | None = None
+
+    def open(self, default_build: Path) -> tuple[Any, Path, Path | None]:
+        """(data for DetectionDataset, its ground-truth file, images root or None)."""
+        if self.file is not None:
+            if not self.file.is_file():
+                raise FlyposeError(f"evaluation set {self.name!r}: {self.file} not found")
+            return self.file, self.file, self.images
+        built = BuiltSet(self.build or default_build, self.set)
+        return built, built.file, None
+
+
+def file_key(name: str) -> str:
+    """A set's display name as a file-name part (epoch-NNN/eval-KEY.json)."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-") or "set"
 
 
 def score_runs(folder: Path, name: str, iou_type: str, runs: list[tuple[str, str, bool, Path, list[dict]]],
