@@ -97,7 +97,15 @@ class DetectorTask:
         self.eval_sets: dict[str, tuple[Any, Path, Path | None]] = {}
 
     def check_eval_sets(self) -> None:
-        self.eval_sets = {e.key: e.open(self.cfg.build) for e in self.cfg.eval}
+        """Each evaluation set opened once (its file read once, not every epoch)."""
+        from .detection_data import DetectionDataset
+
+        c = self.cfg
+        self.eval_sets = {}
+        for e in c.eval:
+            data, gt_file, images_root = e.open(c.build)
+            self.eval_sets[e.key] = (DetectionDataset(data, c.input_size, images_root=images_root, resize=c.resize,
+                                                      augment=None, dont_care="background"), gt_file, None)
 
     @property
     def has_eval(self) -> bool:
@@ -150,14 +158,15 @@ def train_detector(config: DetectorConfig | str | Path, resume: bool = False, pr
 
 def predict_set(model, data: Any, input_size: tuple[int, int], resize: str = "plain",
                 batch_size: int = 4, score_threshold: float = 0.0, images_root: Path | None = None) -> list[dict]:
-    """COCO results for every image of a built set: every query's box and score (the evaluator's
-    per-image cap keeps the top ones), boxes mapped back to the image and clipped to it."""
+    """COCO results for every image of a built set (or of a DetectionDataset made for it once):
+    every query's box and score (the evaluator's per-image cap keeps the top ones), boxes mapped
+    back to the image and clipped to it."""
     import torch
 
     from .detection_data import DetectionDataset, collate
 
-    dataset = DetectionDataset(data, input_size, images_root=images_root, resize=resize, augment=None,
-                               dont_care="background")
+    dataset = data if isinstance(data, DetectionDataset) else DetectionDataset(
+        data, input_size, images_root=images_root, resize=resize, augment=None, dont_care="background")
     cat_id = person_category_id(dataset.persons.header)
     loader = torch.utils.data.DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=collate)
     results: list[dict] = []
