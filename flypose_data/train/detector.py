@@ -22,7 +22,7 @@ from ..core.built_set import BuiltSet
 from ..errors import FlyposeError
 from ..schema import read_checked_yaml
 from .loop import TrainConfig, TrainResult, run_training
-from .scoring import EvalSpec, file_key
+from .scoring import EvalSpec, eval_spec
 
 LOSSES = ("giou", "nwd")
 
@@ -55,24 +55,11 @@ class DetectorConfig(TrainConfig):
         size = data.get("input_size", 1280)
         own = {k: data[k] for k in ("resize", "dont_care", "backbone_lr_factor", "loss", "nwd_constant",
                                     "nwd_in_matcher", "max_dets", "score_threshold") if k in data}
-        cfg = cls(**common, eval=[_eval_spec(e, base) for e in data.get("eval", [])],
+        cfg = cls(**common, eval=[eval_spec(e, base) for e in data.get("eval", [])],
                   input_size=(size, size) if isinstance(size, int) else (int(size[0]), int(size[1])), **own)
         if cfg.loss not in LOSSES:
             raise FlyposeError(f"{path}: loss {cfg.loss!r}: choose one of {', '.join(LOSSES)}")
         return cfg
-
-
-def _eval_spec(entry: Any, base: Path) -> EvalSpec:
-    if isinstance(entry, str):
-        return EvalSpec(key=entry, name=entry, set=entry)
-    if "file" in entry:
-        file = (base / entry["file"]).resolve()
-        key = entry.get("name", file.stem)
-        return EvalSpec(key=file_key(key), name=entry.get("name", key), average=entry.get("average", True),
-                        file=file, images=(base / entry["images"]).resolve() if entry.get("images") else None)
-    return EvalSpec(key=entry["set"], name=entry.get("name", entry["set"]), average=entry.get("average", True),
-                    set=entry["set"], build=(base / entry["build"]).resolve() if entry.get("build") else None)
-
 
 
 def parameter_groups(model, lr: float, backbone_factor: float, weight_decay: float) -> list[dict]:

@@ -35,7 +35,7 @@ from ..errors import FlyposeError
 from ..io import read_json, write_json
 from ..schema import read_checked_yaml
 from .loop import TrainConfig, TrainResult, run_training
-from .scoring import EvalSpec, file_key
+from .scoring import EvalSpec, eval_spec
 
 INPUT_SIZE = (192, 256)       # crop (w, h)
 HEATMAP_SIZE = (48, 64)       # (w, h)
@@ -423,18 +423,13 @@ class PoseConfig(TrainConfig):
             if k in data:
                 own[k] = tuple(data[k]) if data[k] else None
         evals = []
-        for e in data.get("eval", []):
-            e = {"set": e} if isinstance(e, str) else e
-            key = e.get("set") or file_key(e["name"])
-            evals.append(PoseEvalSpec(
-                key=key, name=e.get("name", key), set=e.get("set"),
-                build=(base / e["build"]).resolve() if e.get("build") else None,
-                file=(base / e["file"]).resolve() if e.get("file") else None,
-                images=(base / e["images"]).resolve() if e.get("images") else None,
+        for entry in data.get("eval", []):
+            e = entry if isinstance(entry, dict) else {}
+            evals.append(eval_spec(
+                entry, base, PoseEvalSpec,
                 detections=(base / e["detections"]).resolve() if e.get("detections") else None,
                 detector={**e["detector"], "checkpoint": (base / e["detector"]["checkpoint"]).resolve()}
-                if e.get("detector") else None,
-                det_score_threshold=e.get("det_score_threshold", 0.0), average=e.get("average", True)))
+                if e.get("detector") else None, det_score_threshold=e.get("det_score_threshold", 0.0)))
         return cls(**{**common, "augment": data.get("augment", "standard")}, eval=evals, **own)
 
 

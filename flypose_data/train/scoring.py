@@ -36,6 +36,24 @@ class EvalSpec:
         return built, built.file, None
 
 
+def eval_spec(entry: Any, base: Path, cls: type = EvalSpec, **extra: Any) -> EvalSpec:
+    """One `eval` entry of a training config: a set name, {set, name, average, build}, or
+    {file, images, name, average}; paths resolved against the config's folder (`base`). `cls`
+    and `extra` give a task's own spec and fields (the pose one's detections)."""
+    entry = {"set": entry} if isinstance(entry, str) else entry
+
+    def path(key: str) -> Path | None:
+        return (base / entry[key]).resolve() if entry.get(key) else None
+
+    if "file" in entry:
+        name = entry.get("name", path("file").stem)
+        key = file_key(name)
+    else:
+        name, key = entry.get("name", entry["set"]), entry["set"]
+    return cls(key=key, name=name, average=entry.get("average", True), set=entry.get("set"), build=path("build"),
+               file=path("file"), images=path("images"), **extra)
+
+
 def file_key(name: str) -> str:
     """A set's display name as a file-name part (epoch-NNN/eval-KEY.json)."""
     import re
