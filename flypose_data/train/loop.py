@@ -98,6 +98,9 @@ class Task(Protocol):
 
     def check_eval_sets(self) -> None: ...
 
+    @property
+    def has_eval(self) -> bool: ...              # False: no per-epoch evaluation (no 'eval' sets)
+
 
 class EMA:
     """Exponential moving average of the weights, with the official warm-up of its decay:
@@ -170,7 +173,7 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
     train_set = task.train_dataset()
     if not len(train_set):
         raise FlyposeError(f"{cfg.path}: the train set {cfg.train!r} has nothing to train on")
-    model = task.build_model(cfg.checkpoint)
+    model = task.build_model(last_dir if resume else cfg.checkpoint)  # its architecture; raw weights below
     state = torch.load(last_dir / "trainer_state.pt", weights_only=False) if resume else None
     if state is not None:
         model.load_state_dict(state["model"])  # the raw weights (the folder holds the EMA's)
@@ -233,7 +236,7 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
             if accelerator.is_main_process:
                 score = None
                 folder = out / f"epoch-{epoch + 1:03d}"
-                if getattr(task, "has_eval", True):
+                if task.has_eval:
                     score, entry = task.evaluate(scored, folder)
                     if entry.get("table"):
                         tables.append(entry["table"])

@@ -301,12 +301,13 @@ def layer_decay_groups(model, lr: float, weight_decay: float, layer_decay: float
 
 def predict_poses(model, data, boxes: list[dict] | None = None, *, images_root=None, padding: float = 1.25,
                   flip_test: bool = True, keypoint_threshold: float = 0.2, nms_oks: float | None = 0.9,
-                  batch_size: int = 16) -> list[dict]:
+                  batch_size: int = 16, images=None) -> list[dict]:
     """COCO keypoint results: one per box (the ground truth's non-crowd persons when `boxes` is
-    None, score 1; else COCO box results, their score), OKS-NMS per image."""
+    None, score 1; else COCO box results, their score), OKS-NMS per image. `data` with `images`
+    (a PersonSet and its image locator, loaded once) skips loading it again."""
     import torch
 
-    persons, images = load_with_images(data, images_root)
+    persons, images = (data, images) if images is not None else load_with_images(data, images_root)
     by_id = {im["id"]: im for im in persons.image_records}
     cat_id = next((c["id"] for c in persons.header.get("categories") or [] if c.get("name") == "person"), 1)
     if boxes is None:
@@ -444,7 +445,9 @@ class PoseTask:
         return bool(self.cfg.eval)
 
     def check_eval_sets(self) -> None:
+        """Each evaluation set opened and read once (not every epoch), and its boxes found."""
         self.eval_sets = {e.key: e.open(self.cfg.build) for e in self.cfg.eval}
+        self.loaded = {key: load_with_images(data, images_root) for key, (data, _, images_root) in self.eval_sets.items()}
         self.detections: dict[str, list[dict]] = {}
         for e in self.cfg.eval:
             if e.detections is not None:
@@ -491,15 +494,16 @@ class PoseTask:
         c = self.cfg
         runs = []
         for spec in c.eval:
-            data, gt_file, images_root = self.eval_sets[spec.key]
-            kw = dict(images_root=images_root, padding=c.padding, flip_test=c.flip_test,
+            _, gt_file, _ = self.eval_sets[spec.key]
+            persons, images = self.loaded[spec.key]
+            kw = dict(images=images, padding=c.padding, flip_test=c.flip_test,
                       keypoint_threshold=c.keypoint_threshold, nms_oks=c.nms_oks, batch_size=c.batch_size)
             runs.append((f"{spec.key}-gt-boxes", f"{spec.name} (GT boxes)", spec.average, gt_file,
-                         predict_poses(model, data, None, **kw)))
+                         predict_poses(model, persons, None, **kw)))
             if spec.key in self.detections:
                 dets = [d for d in self.detections[spec.key] if d.get("score", 0) >= spec.det_score_threshold]
                 runs.append((f"{spec.key}-det-boxes", f"{spec.name} (detected boxes)", spec.average, gt_file,
-                             predict_poses(model, data, dets, **kw)))
+                             predict_poses(model, persons, dets, **kw)))
         table, results = score_runs(folder, f"{c.name} ({folder.name})", "keypoints", runs, max_dets=None)
         per_keypoint = {key: r.per_keypoint for key, r in results.items()}
         write_json(folder / "per_keypoint.json", per_keypoint, indent=True)
