@@ -149,11 +149,8 @@ def load_pose(path: str | Path, device: str = "cpu", **kw: Any) -> PoseModel:
 
 
 def _require_checkpoint(path: Path, kind: str, option: str) -> None:
-    import json
+    from ..train.models import checkpoint_kind
 
-    cfg = path / "config.json"
-    if not cfg.is_file():
-        raise FlyposeError(f"{option} {path}: neither an .onnx file nor a checkpoint folder (no config.json)")
-    model_type = json.loads(cfg.read_text()).get("model_type")
+    model_type = checkpoint_kind(path, option)
     if model_type != kind:
         raise FlyposeError(f"{option} {path}: a {model_type} checkpoint, {option} takes a {kind} one")

@@ -44,15 +44,25 @@ def detector_config(size: str, **overrides: Any):
     return cfg
 
 
+def checkpoint_kind(path: str | Path, label: str = "checkpoint") -> str:
+    """The model_type of a `save_pretrained` folder ('rt_detr_v2', 'vitpose'); one line naming
+    `label` and the folder when it is not one. Reads only its config.json (no torch)."""
+    from ..io import read_json
+
+    path = Path(path)
+    if not (path / "config.json").is_file():
+        raise FlyposeError(f"{label} {path}: no config.json; give a checkpoint folder written by save_pretrained "
+                           "(a training run's checkpoints/best or last), or an .onnx file where one is taken")
+    return str(read_json(path / "config.json").get("model_type"))
+
+
 def build_detector(size: str | None = None, checkpoint: str | Path | None = None):
     """RTDetrV2ForObjectDetection: from a local `save_pretrained` folder, or random init at `size`."""
     from transformers import RTDetrV2ForObjectDetection
 
     if checkpoint is not None:
         path = Path(checkpoint)
-        if not (path / "config.json").is_file():
-            raise FlyposeError(f"checkpoint {path}: no config.json; give a folder written by save_pretrained "
-                               "(a training run's checkpoints/best or last)")
+        checkpoint_kind(path)
         quiet_hub_bars()
         return RTDetrV2ForObjectDetection.from_pretrained(path, local_files_only=True)
     return RTDetrV2ForObjectDetection(detector_config(size or "s"))

@@ -4,7 +4,6 @@ with onnxruntime on random inputs before it is written."""
 
 from __future__ import annotations
 
-import json
 import tempfile
 import warnings
 from pathlib import Path
@@ -54,11 +53,10 @@ def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int = 1280,
     import onnxruntime as ort
     import torch
 
+    from .models import checkpoint_kind
+
     checkpoint, out = Path(checkpoint), Path(out)
-    cfg = checkpoint / "config.json"
-    if not cfg.is_file():
-        raise FlyposeError(f"{checkpoint}: no config.json; give a checkpoint folder written by 'flypose-data train'")
-    kind = json.loads(cfg.read_text()).get("model_type")
+    kind = checkpoint_kind(checkpoint, "export onnx")
     detector_graph, pose_graph = _wrappers()
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():

@@ -266,10 +266,10 @@ def build_pose_model(size: str | None = "s", checkpoint: str | Path | None = Non
     from transformers import VitPoseForPoseEstimation
 
     if checkpoint is not None:
+        from .models import checkpoint_kind, quiet_hub_bars
+
         path = Path(checkpoint)
-        if not (path / "config.json").is_file():
-            raise FlyposeError(f"checkpoint {path}: no config.json; give a folder written by save_pretrained")
-        from .models import quiet_hub_bars
+        checkpoint_kind(path)
 
         quiet_hub_bars()
         return VitPoseForPoseEstimation.from_pretrained(path, local_files_only=True)
