@@ -408,7 +408,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
         atomic_write_bytes(staging / f"{name}.json", data)
     set_files = {name: out_dir / f"{name}.json" for name in payloads}
     if link or copy:
-        _materialise(out_dir / "images", set_images, set_roots, link=link)
+        materialise_images(out_dir / "images", set_images, set_roots, link=link)
     output_ledgers = {}
     for name in payloads:
         total = FilterLedger()
@@ -460,7 +460,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
                        reused=reused, converted=fresh)
 
 
-def _materialise(images_dir: Path, set_images: dict[str, list[dict]], roots: dict[str, dict[str, Path]],
+def materialise_images(images_dir: Path, set_images: dict[str, list[dict]], roots: dict[str, dict[str, Path]],
                  link: bool) -> None:
     """A folder a training job can point at: images/<source>/<split>/<file> as symlinks or copies."""
     done: set[str] = set()

@@ -134,10 +134,10 @@ def image_folder(built: BuiltSet, out: Path) -> Path:
     tree made in `out`/images."""
     if built.images_dir is not None and built.images_dir.is_dir():
         return built.images_dir.resolve()
+    from .build import materialise_images
+
     folder = out / "images"
-    for name, path in zip(built.load().file_names, built.image_paths()):
-        if path is not None and path.is_file():
-            _link(path, folder / name)
+    materialise_images(folder, {built.name: built.load().image_records}, {built.name: built.roots}, link=True)
     return folder.resolve()
 
 
