@@ -61,11 +61,15 @@ def build_detector(size: str | None = None, checkpoint: str | Path | None = None
     from transformers import RTDetrV2ForObjectDetection
 
     if checkpoint is not None:
-        path = Path(checkpoint)
-        checkpoint_kind(path)
-        quiet_hub_bars()
-        return RTDetrV2ForObjectDetection.from_pretrained(path, local_files_only=True)
+        return from_local(RTDetrV2ForObjectDetection, checkpoint)
     return RTDetrV2ForObjectDetection(detector_config(size or "s"))
+
+
+def from_local(model_class, checkpoint: str | Path):
+    """`model_class` from a local save_pretrained folder (checked first), never from a hub."""
+    checkpoint_kind(checkpoint)
+    quiet_hub_bars()
+    return model_class.from_pretrained(Path(checkpoint), local_files_only=True)
 
 
 def parameter_count(model) -> int:

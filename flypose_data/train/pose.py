@@ -266,13 +266,9 @@ def build_pose_model(size: str | None = "s", checkpoint: str | Path | None = Non
     from transformers import VitPoseForPoseEstimation
 
     if checkpoint is not None:
-        from .models import checkpoint_kind, quiet_hub_bars
+        from .models import from_local
 
-        path = Path(checkpoint)
-        checkpoint_kind(path)
-
-        quiet_hub_bars()
-        return VitPoseForPoseEstimation.from_pretrained(path, local_files_only=True)
+        return from_local(VitPoseForPoseEstimation, checkpoint)
     return VitPoseForPoseEstimation(pose_config(size or "s"))
 
 
