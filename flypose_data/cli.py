@@ -575,5 +575,149 @@ def release_diff_cmd(old, new, json_path):
         write_json(json_path, d, indent=True)
 
 
+@main.group("annotate")
+def annotate_group() -> None:
+    """Pre-labels into Label Studio (or CVAT), corrections back: the annotation round trip."""
+
+
+_TOKEN_FILE = click.option("--token-file", type=click.Path(path_type=Path),
+                           help="A file holding the Label Studio token (else LABEL_STUDIO_API_KEY or "
+                                "LABEL_STUDIO_TOKEN_FILE); never the token itself on the command line.")
+_URL = click.option("--url", default="http://127.0.0.1:8080", show_default=True, help="The Label Studio server.")
+_DOC_ROOT = click.option("--document-root", type=click.Path(path_type=Path),
+                         help="The folder Label Studio serves local files from (default: "
+                              "$LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT, as the server has it).")
+
+
+@annotate_group.command("config")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The labeling config XML.")
+def annotate_config_cmd(output):
+    """The Label Studio labeling config: person and dont_care boxes, 17 keypoints, visibility."""
+    from .annotate.labelstudio import label_config
+    from .io import atomic_write_bytes
+
+    atomic_write_bytes(output, label_config().encode())
+    click.echo(f"wrote {output}")
+
+
+@annotate_group.command("tasks")
+@click.argument("data", type=click.Path(path_type=Path))
+@click.option("--set", "set_name", help="With DATA a build folder: the output set.")
+@click.option("--images-root", type=click.Path(path_type=Path), help="Image folder (not needed for a built set).")
+@click.option("--results", type=click.Path(path_type=Path), help="COCO results (e.g. from predict) as the pre-labels.")
+@click.option("--detector", "detector_path", type=click.Path(path_type=Path), help="Run this detector for the pre-labels.")
+@click.option("--pose", "pose_path", type=click.Path(path_type=Path), help="Run this pose model for the pre-labels.")
+@click.option("--det-threshold", type=float, default=0.3, show_default=True, help="With --detector: the lowest box score kept.")
+@click.option("--findings", type=click.Path(path_type=Path), help="A 'validate --json' output, for --priority findings.")
+@click.option("--priority", type=click.Choice(["findings", "errors", "uncertainty", "order"]), default="order",
+              show_default=True, help="Which tasks come first.")
+@click.option("-n", "limit", type=click.IntRange(min=1), help="Only the first N tasks of the queue.")
+@click.option("--kpt-threshold", type=float, default=0.2, show_default=True, help="Points above it become pre-labels.")
+@_DOC_ROOT
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Label Studio tasks .json.")
+def annotate_tasks_cmd(data, set_name, images_root, results, detector_path, pose_path, det_threshold, findings,
+                       priority, limit, kpt_threshold, document_root, output):
+    """Label Studio tasks for DATA's images: model pre-labels as predictions, or its own annotations to correct."""
+    from .annotate.roundtrip import make_review_tasks, predict_prelabels
+    from .io import check_outputs, write_json
+
+    if results and (detector_path or pose_path):
+        raise click.UsageError("give --results or --detector/--pose, not both")
+    source = _data_arg(data, set_name)
+    check_outputs({"-o": output}, {"DATA": data if set_name is None else None, "--results": results,
+                                   "--findings": findings})
+    prelabels = None
+    if detector_path or pose_path:
+        from .train import require_train_extra
+
+        if (detector_path and detector_path.is_dir()) or (pose_path and pose_path.is_dir()):
+            require_train_extra()
+        prelabels = predict_prelabels(source, detector_path, pose_path, images_root, det_threshold=det_threshold,
+                                      kpt_threshold=kpt_threshold, with_flip_spread=priority == "uncertainty")
+    tasks = make_review_tasks(source, images_root=images_root, root=document_root, results=results,
+                              prelabels=prelabels, findings=findings, priority=priority, limit=limit,
+                              kpt_threshold=kpt_threshold)
+    write_json(output, tasks, indent=True)
+    what = "predictions" if (results or prelabels) else "pre-filled annotations"
+    worst = tasks[0]["data"] if tasks else None
+    head = f"; first: {worst['flypose_file_name']} ({worst['flypose_reason']})" if worst and worst["flypose_reason"] else ""
+    click.echo(f"{len(tasks)} task(s) with {what}, ordered by {priority}{head}; wrote {output}")
+
+
+@annotate_group.command("push")
+@click.argument("tasks", type=click.Path(path_type=Path))
+@_URL
+@click.option("--project", "project_name", required=True, help="The project's title (created when missing).")
+@_DOC_ROOT
+@_TOKEN_FILE
+def annotate_push_cmd(tasks, url, project_name, document_root, token_file):
+    """Create the project (with the labeling config) and import TASKS; images are served from local files."""
+    from .annotate.client import connect, push, read_token
+    from .annotate.roundtrip import document_root as resolve_root
+    from .io import read_json
+
+    items = read_json(tasks)
+    if not isinstance(items, list):
+        raise FlyposeError(f"{tasks}: not a list of tasks ('flypose-data annotate tasks' writes them)")
+    root = resolve_root(document_root)
+    server = connect(url, read_token(token_file))
+    r = push(server, items, project_name, root)
+    click.echo(f"project {project_name!r} (id {r.project_id}{', created' if r.created else ''}): imported "
+               f"{r.imported} task(s)" + (f", {r.already_there} already there" if r.already_there else "")
+               + f"; images from local storage {', '.join(r.storages)}")
+    click.echo(f"open {server.url}/projects/{r.project_id}/data")
+
+
+def _report_corrections(corrected, log, output, changes) -> None:
+    from .annotate.corrections import format_change_log
+
+    click.echo(format_change_log(log))
+    click.echo(f"wrote {output} ({len(corrected.persons)} images, {len(corrected.persons.annotation_records)} "
+               f"annotations) and the change log {changes}")
+
+
+@annotate_group.command("pull")
+@_URL
+@click.option("--project", "project_name", required=True, help="The project's title.")
+@click.option("--base", type=click.Path(path_type=Path), required=True, help="The set the tasks were made from.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The corrected COCO set.")
+@click.option("--changes", type=click.Path(path_type=Path), help="The change log (default OUT.changes.json).")
+@click.option("--export", "export_copy", type=click.Path(path_type=Path), help="Also keep the raw export here.")
+@click.option("--margin", default=0.1, show_default=True, help="How far (of the box) a keypoint may lie outside its box.")
+@_TOKEN_FILE
+def annotate_pull_cmd(url, project_name, base, output, changes, export_copy, margin, token_file):
+    """Export the project and write the corrected set and its change log."""
+    from .annotate.client import connect, export_tasks, read_token
+    from .annotate.roundtrip import check_correction_outputs, import_corrections, write_corrections
+    from .io import write_json
+
+    changes = check_correction_outputs(output, base, changes, export_copy)
+    server = connect(url, read_token(token_file))
+    tasks, annotators = export_tasks(server, project_name)
+    corrected, log = import_corrections(tasks, base, f"{server.url} project {project_name!r}", annotators=annotators,
+                                        margin=margin)
+    if export_copy:
+        write_json(export_copy, tasks, indent=True)
+    write_corrections(corrected, log, output, changes)
+    _report_corrections(corrected, log, output, changes)
+
+
+@annotate_group.command("import")
+@click.argument("export", type=click.Path(path_type=Path))
+@click.option("--base", type=click.Path(path_type=Path), required=True, help="The set the tasks were made from.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The corrected COCO set.")
+@click.option("--changes", type=click.Path(path_type=Path), help="The change log (default OUT.changes.json).")
+@click.option("--margin", default=0.1, show_default=True, help="How far (of the box) a keypoint may lie outside its box.")
+def annotate_import_cmd(export, base, output, changes, margin):
+    """A Label Studio JSON export saved from the UI, read back as 'pull' does."""
+    from .annotate.labelstudio import read_export
+    from .annotate.roundtrip import check_correction_outputs, import_corrections, write_corrections
+
+    changes = check_correction_outputs(output, base, changes, export)
+    corrected, log = import_corrections(read_export(export), base, str(export), margin=margin)
+    write_corrections(corrected, log, output, changes)
+    _report_corrections(corrected, log, output, changes)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

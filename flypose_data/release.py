@@ -27,7 +27,7 @@ import numpy as np
 
 from . import __version__
 from .core.built_set import ImageFolder, ImageLocator, require_images
-from .core.geometry import iou_matrix, num_keypoints
+from .core.geometry import greedy_iou_pairs, num_keypoints
 from .core.keypoints import KEYPOINT_NAMES
 from .core.person_set import PersonSet, bin_label, coco_document
 from .errors import CorruptRelease, FlyposeError
@@ -687,14 +687,9 @@ def diff_releases(old: str | Path, new: str | Path) -> dict[str, Any]:
     a_anns, b_anns = by_name(a), by_name(b)
     for name in sorted(set(a_anns) | set(b_anns)):
         olds, news = list(a_anns.get(name, [])), list(b_anns.get(name, []))
-        ious = iou_matrix([o["bbox"] for o in olds], [n["bbox"] for n in news]).tolist()
-        pairs = sorted(((ious[i][j], i, j) for i in range(len(olds)) for j in range(len(news))), reverse=True)
-        used_o, used_n = set(), set()
-        for iou, i, j in pairs:
-            if iou < 0.5 or i in used_o or j in used_n:
-                continue
-            used_o.add(i)
-            used_n.add(j)
+        pairs = greedy_iou_pairs([o["bbox"] for o in olds], [n["bbox"] for n in news], 0.5)
+        used_o, used_n = {i for i, _ in pairs}, {j for _, j in pairs}
+        for i, j in pairs:
             o, n = olds[i], news[j]
             if (o["bbox"], o.get("keypoints"), o["iscrowd"]) != (n["bbox"], n.get("keypoints"), n["iscrowd"]):
                 out["annotations_changed"].append({"image": name, "old_id": o["id"], "new_id": n["id"]})

@@ -93,6 +93,26 @@ def iou_matrix(a: Sequence | np.ndarray, b: Sequence | np.ndarray) -> np.ndarray
     return _iou(a[:, None, :], b[None, :, :])
 
 
+def greedy_iou_pairs(a: Sequence | np.ndarray, b: Sequence | np.ndarray, threshold: float = 0.5) -> list[tuple[int, int]]:
+    """One-to-one pairs (i, j) of boxes in `a` and `b`, highest IoU first, each at least `threshold`
+    (the matching of `release diff` and of `annotate`'s change log). Among equal IoUs the higher
+    index goes first, as `release diff` has always matched."""
+    ious = iou_matrix(a, b).tolist()
+    ranked = sorted(((ious[i][j], i, j) for i in range(len(ious)) for j in range(len(ious[i]))), reverse=True)
+    used_a: set[int] = set()
+    used_b: set[int] = set()
+    pairs = []
+    for iou, i, j in ranked:
+        if iou < threshold:
+            break
+        if i in used_a or j in used_b:
+            continue
+        used_a.add(i)
+        used_b.add(j)
+        pairs.append((i, j))
+    return pairs
+
+
 def iou_pairs(a: Sequence | np.ndarray, b: Sequence | np.ndarray) -> np.ndarray:
     """IoU of a[i] with b[i], element-wise."""
     return _iou(as_boxes(a), as_boxes(b))

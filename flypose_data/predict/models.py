@@ -103,6 +103,28 @@ class PoseModel:
             out[i, :, 2] = scores
         return out
 
+    def flip_spread(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
+        """How far the pose of each box moves when its crop is mirrored: the mean distance of the 17
+        points decoded from the plain and from the flipped-back heatmaps, over the box diagonal
+        (0: the model agrees with itself; the review queue's flip-test uncertainty)."""
+        from ..train.pose import _warp, crop_matrix, decode_heatmaps, flip_back, normalise, to_image
+
+        boxes_xywh = np.asarray(boxes_xywh, np.float64).reshape(-1, 4)
+        if not len(boxes_xywh):
+            return np.zeros(0)
+        matrices = [crop_matrix(b, self.padding) for b in boxes_xywh]
+        x = np.stack([normalise(_warp(frame_bgr, m)[:, :, ::-1]) for m in matrices]).astype(np.float32)
+        out = np.zeros(len(x))
+        for i in range(0, len(x), self.batch):
+            chunk = x[i:i + self.batch]
+            plain, mirrored = self.run(chunk), flip_back(self.run(np.ascontiguousarray(chunk[..., ::-1])))
+            for k in range(len(chunk)):
+                m = matrices[i + k]
+                a, b = to_image(decode_heatmaps(plain[k])[0], m), to_image(decode_heatmaps(mirrored[k])[0], m)
+                diag = float(np.hypot(*boxes_xywh[i + k, 2:])) or 1.0
+                out[i + k] = float(np.hypot(*(a - b).T).mean()) / diag
+        return out
+
     def _heatmaps(self, x: np.ndarray) -> np.ndarray:
         from ..train.pose import flip_back
 

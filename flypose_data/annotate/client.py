@@ -1,0 +1,184 @@
+"""A live Label Studio server through `label-studio-sdk`: push tasks into a project, pull its export.
+
+The token is a personal access token (a JWT refresh token: the SDK refreshes its access token by
+itself) read from `LABEL_STUDIO_API_KEY` or from a file (`--token-file`, or
+`LABEL_STUDIO_TOKEN_FILE`): never a command-line argument, which `ps` shows to every user.
+
+Images are served by Label Studio's local-files storage: the tasks name
+`/data/local-files/?d=<path under the document root>`, and `push` adds one local storage entry
+per top folder under the root that the tasks use (Label Studio serves a file only through such an
+entry, and refuses the root itself). Nothing is uploaded or copied. The entries are not synced:
+a sync would add a task per file found.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+from urllib.parse import parse_qs, urlparse
+
+from ..errors import FlyposeError
+from .labelstudio import label_config
+
+TOKEN_ENV, TOKEN_FILE_ENV = "LABEL_STUDIO_API_KEY", "LABEL_STUDIO_TOKEN_FILE"
+IMPORT_BATCH = 500  # tasks per import request (Label Studio's own limit is 250k or 200 MB)
+
+
+def read_token(token_file: str | os.PathLike | None = None) -> str:
+    path = token_file or os.environ.get(TOKEN_FILE_ENV)
+    if path:
+        try:
+            token = Path(path).read_text().strip()
+        except OSError as exc:
+            raise FlyposeError(f"{path}: cannot read the Label Studio token ({exc.strerror})") from None
+        if not token:
+            raise FlyposeError(f"{path}: the Label Studio token file is empty")
+        return token
+    token = os.environ.get(TOKEN_ENV, "").strip()
+    if not token:
+        raise FlyposeError(f"no Label Studio token: set {TOKEN_ENV}, or {TOKEN_FILE_ENV} / --token-file to a file "
+                           "holding it (Account & Settings > Personal Access Token in Label Studio)")
+    return token
+
+
+@dataclass
+class Server:
+    url: str
+    client: Any
+
+    def call(self, what: str, fn: Callable[[], Any]) -> Any:
+        """One SDK call with its failure said for people."""
+        from label_studio_sdk.core.api_error import ApiError
+
+        try:
+            return fn()
+        except ApiError as exc:
+            if exc.status_code == 401:
+                raise FlyposeError(f"{self.url}: the token was refused (HTTP 401) while trying to {what}; give the "
+                                   "user's personal access token (legacy tokens are off by default)") from None
+            body = str(exc.body)[:300] if exc.body is not None else ""
+            raise FlyposeError(f"{self.url}: could not {what}: HTTP {exc.status_code} {body}") from None
+        except OSError as exc:
+            raise FlyposeError(f"{self.url}: could not {what}: {exc}") from None
+        except Exception as exc:  # httpx's transport errors are not OSErrors
+            if type(exc).__module__.startswith("httpx"):
+                raise FlyposeError(f"{self.url}: cannot reach Label Studio ({exc}); is it running? "
+                                   "('bash scripts/label-studio.sh start --root DIR')") from None
+            raise
+
+
+def connect(url: str, token: str) -> Server:
+    """A client for `url`, with the server's health and the token checked at once."""
+    try:
+        from label_studio_sdk import LabelStudio
+    except ImportError:
+        raise FlyposeError("annotate push/pull need label-studio-sdk: pip install -e '.[annotate]' "
+                           "(Label Studio itself runs in its own venv: scripts/label-studio.sh)") from None
+    import httpx
+
+    try:
+        r = httpx.get(url.rstrip("/") + "/health", timeout=10)
+    except httpx.HTTPError as exc:
+        raise FlyposeError(f"{url}: cannot reach Label Studio ({exc}); is it running? "
+                           "('bash scripts/label-studio.sh start --root DIR')") from None
+    if r.status_code >= 400:
+        raise FlyposeError(f"{url}: not a Label Studio server (/health answered HTTP {r.status_code})")
+    server = Server(url.rstrip("/"), LabelStudio(base_url=url.rstrip("/"), api_key=token, timeout=300))
+    server.call("check the token", server.client.users.whoami)
+    return server
+
+
+def _normalised(config: str) -> str:
+    return "".join(config.split())
+
+
+def find_project(server: Server, title: str) -> Any | None:
+    found = [p for p in server.call("list projects", lambda: list(server.client.projects.list())) if p.title == title]
+    if len(found) > 1:
+        raise FlyposeError(f"{server.url}: {len(found)} projects are named {title!r}; rename all but one")
+    return found[0] if found else None
+
+
+def project(server: Server, title: str) -> Any:
+    """The project named `title`, refused when its labeling config is not flypose-data's."""
+    p = find_project(server, title)
+    if p is None:
+        raise FlyposeError(f"{server.url}: no project named {title!r} ('flypose-data annotate push' creates it)")
+    p = server.call("read the project", lambda: server.client.projects.get(p.id))
+    if _normalised(p.label_config or "") != _normalised(label_config()):
+        raise FlyposeError(f"{server.url}: project {title!r} has another labeling config than flypose-data's; "
+                           "use another project name (push creates it with the right one)")
+    return p
+
+
+def storage_folders(tasks: Sequence[dict], root: Path) -> list[Path]:
+    """The top folders under the document root that the tasks' images lie in."""
+    tops = set()
+    for t in tasks:
+        url = str(t.get("data", {}).get("image", ""))
+        d = parse_qs(urlparse(url).query).get("d")
+        if not url.startswith("/data/local-files/") or not d:
+            raise FlyposeError(f"task of image {t.get('data', {}).get('flypose_file_name')}: image {url!r} is not a "
+                               "Label Studio local file; make the tasks with 'flypose-data annotate tasks'")
+        tops.add(d[0].split("/")[0])
+    return [root / t for t in sorted(tops)]
+
+
+@dataclass
+class PushResult:
+    project_id: int
+    created: bool
+    imported: int
+    already_there: int
+    storages: list[str]
+
+
+def push(server: Server, tasks: Sequence[dict], title: str, root: Path) -> PushResult:
+    """Create (or reuse) the project, its local storage entries, and import the tasks whose image
+    it does not have yet."""
+    folders = storage_folders(tasks, root)
+    existing = find_project(server, title)
+    created = existing is None
+    if created:
+        p = server.call("create the project", lambda: server.client.projects.create(
+            title=title, label_config=label_config(), description="flypose-data annotate: persons and 17 keypoints"))
+        have: set = set()
+    else:
+        p = project(server, title)
+        there = server.call("list the project's tasks", lambda: list(server.client.tasks.list(project=p.id)))
+        have = {t.data.get("flypose_image_id") for t in there}
+        theirs = {t.data.get("flypose_base_images_sha256") for t in there} - {None}
+        ours = {t["data"].get("flypose_base_images_sha256") for t in tasks}
+        if theirs and theirs != ours:
+            raise FlyposeError(f"{server.url}: project {title!r} holds tasks of another set (images sha256 "
+                               f"{sorted(theirs)[0][:12]}, these are {sorted(ours)[0][:12]}); use another project name")
+    storages = server.call("list storages", lambda: list(server.client.import_storage.local.list(project=p.id)))
+    paths = {str(Path(s.path)) for s in storages}
+    for f in folders:
+        if str(f) not in paths:
+            server.call(f"add the local storage {f}", lambda f=f: server.client.import_storage.local.create(
+                project=p.id, path=str(f), use_blob_urls=True, title=f"flypose-data {f.name}"))
+    new = [t for t in tasks if t["data"].get("flypose_image_id") not in have]
+    for i in range(0, len(new), IMPORT_BATCH):
+        chunk = list(new[i:i + IMPORT_BATCH])
+        server.call("import tasks", lambda chunk=chunk: server.client.projects.import_tasks(p.id, request=chunk))
+    return PushResult(p.id, created, len(new), len(tasks) - len(new), [str(f) for f in folders])
+
+
+def export_tasks(server: Server, title: str) -> tuple[list[dict], Callable[[Any], str]]:
+    """The project's JSON export (every task) and a map of user ids to their e-mails."""
+    import orjson
+
+    p = project(server, title)
+    raw = server.call("export the project", lambda: b"".join(server.client.projects.exports.download_sync(
+        p.id, export_type="JSON", download_all_tasks=True)))
+    users = {u.id: u.email for u in server.call("list users", lambda: list(server.client.users.list()))}
+
+    def annotator(user: Any) -> str:
+        if isinstance(user, dict):
+            user = user.get("id", user.get("email"))
+        return users.get(user, "unknown" if user is None else str(user))
+
+    return orjson.loads(raw), annotator

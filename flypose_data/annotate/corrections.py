@@ -1,0 +1,216 @@
+"""Corrections back onto the base set, and the change log a person reads.
+
+`apply_corrections(base, outcomes)` keeps every image record of the base as it is; for each
+annotated task it replaces that image's annotations by the annotator's: a region that comes back
+as it was sent (`a<id>`, unmoved) is the base record itself, byte for byte; a changed one keeps
+its id and every other field, with the new geometry and its provenance under
+`attributes.annotation`; a new one gets the next free id. Skipped, unfinished and unannotated
+tasks keep the base annotations. `change_log(base, corrected)` compares the two per image with the
+matching `release diff` uses (one-to-one by IoU >= 0.5).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ..core import PersonSet
+from ..core.geometry import greedy_iou_pairs
+from ..core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS
+from .labelstudio import PX_DECIMALS, UNTOUCHED_PX, RegionPerson, TaskOutcome, provenance
+
+MOVED_PX = 0.01  # a box edge or point that moved less than this is not reported as moved
+
+
+@dataclass
+class Corrected:
+    persons: PersonSet
+    tasks: dict[str, int]
+    annotator_of_image: dict[int, str] = field(default_factory=dict)
+    task_of_image: dict[int, Any] = field(default_factory=dict)
+    visibility_missing: int = 0
+
+
+def _unchanged(person: RegionPerson, record: Mapping[str, Any]) -> bool:
+    if person.iscrowd != int(record.get("iscrowd", 0)):
+        return False
+    if np.abs(np.asarray(person.bbox) - np.asarray(record["bbox"], np.float64)).max() > UNTOUCHED_PX:
+        return False
+    kp = record.get("keypoints")
+    base = np.asarray(kp, np.float64).reshape(NUM_KEYPOINTS, 3) if kp is not None else np.zeros((NUM_KEYPOINTS, 3))
+    if person.iscrowd:
+        return True
+    if not np.array_equal(base[:, 2] > 0, person.keypoints[:, 2] > 0):
+        return False
+    lab = base[:, 2] > 0
+    return bool(np.array_equal(base[lab, 2], person.keypoints[lab, 2])
+                and (np.abs(base[lab, :2] - person.keypoints[lab, :2]).max(initial=0.0) <= UNTOUCHED_PX))
+
+
+def _record(person: RegionPerson, ann_id: int, image_id: int, template: Mapping[str, Any] | None,
+            pose: bool, prov: dict[str, Any]) -> dict[str, Any]:
+    bbox = [round(float(v), PX_DECIMALS) for v in person.bbox]
+    rec: dict[str, Any] = dict(template or {"category_id": 1})
+    rec.update(id=ann_id, image_id=image_id, bbox=bbox, area=round(bbox[2] * bbox[3], PX_DECIMALS * 2),
+               iscrowd=person.iscrowd)
+    if pose or person.keypoints[:, 2].any():
+        kp = person.keypoints.copy()
+        kp[:, :2] = np.where(kp[:, 2:] > 0, np.round(kp[:, :2], PX_DECIMALS), 0.0)
+        rec["keypoints"] = [round(float(v), PX_DECIMALS) if k % 3 != 2 else int(v) for k, v in enumerate(kp.ravel())]
+        rec["num_keypoints"] = int((kp[:, 2] > 0).sum())
+    rec["attributes"] = {**(template or {}).get("attributes", {}), "annotation": prov}
+    return rec
+
+
+def apply_corrections(base: PersonSet, outcomes: Sequence[TaskOutcome],
+                      annotators: Callable[[Any], str] = lambda u: "unknown" if u is None else str(u)) -> Corrected:
+    """The corrected set: the base's header and images as they are, each annotated image's
+    annotations from its task."""
+    records = base.annotation_records
+    by_id = {int(a["id"]): a for a in records}
+    image_of = {int(a["id"]): int(a["image_id"]) for a in records}
+    pose = bool(base.has_keypoints.any())
+    next_id = max(by_id, default=0) + 1
+    replaced: dict[int, list[dict]] = {}
+    tasks: Counter = Counter()
+    out = Corrected(base, {})
+    for o in outcomes:
+        tasks[o.status] += 1
+        if o.annotations_total > 1:
+            tasks["with_several_annotations"] += 1
+        if o.annotation is None:
+            continue
+        prov = provenance(o.task_id, o.annotation, annotators)
+        out.annotator_of_image[o.image_id] = prov["annotator"]
+        out.task_of_image[o.image_id] = o.task_id
+        new: list[dict] = []
+        for p in o.persons:
+            out.visibility_missing += p.visibility_missing
+            base_id = int(p.region_id[1:]) if p.region_id[:1] == "a" and p.region_id[1:].isdigit() else None
+            if base_id is not None and image_of.get(base_id) != o.image_id:
+                base_id = None  # a region id that is not one of this image's annotations: a new person
+            if base_id is not None and _unchanged(p, by_id[base_id]):
+                new.append(by_id[base_id])
+            elif base_id is not None:
+                new.append(_record(p, base_id, o.image_id, by_id[base_id], pose, prov))
+            else:
+                new.append(_record(p, next_id, o.image_id, None, pose, prov))
+                next_id += 1
+        replaced[o.image_id] = new
+    tasks["total"] = len(outcomes)
+    annotations: list[dict] = []
+    done: set[int] = set()
+    for a in records:
+        img = int(a["image_id"])
+        if img not in replaced:
+            annotations.append(a)
+        elif img not in done:  # the image's corrected annotations where its first base one stood
+            annotations += replaced[img]
+            done.add(img)
+    for img, new in replaced.items():
+        if img not in done:
+            annotations += new
+    out.persons = PersonSet(base.image_records, annotations, base.header, source="<corrected>")
+    out.tasks = {k: tasks.get(k, 0) for k in ("total", "annotated", "skipped", "unfinished", "not_annotated",
+                                              "not_reviewed", "with_several_annotations")}
+    return out
+
+
+# ---------------------------------------------------------------- the change log
+
+
+def _person_changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[dict[str, Any]]:
+    out = []
+    if int(old.get("iscrowd", 0)) != int(new.get("iscrowd", 0)):
+        out.append({"kind": "dont_care_changed", "detail": f"iscrowd {old.get('iscrowd', 0)} -> {new.get('iscrowd', 0)}"})
+    d = np.abs(np.asarray(old["bbox"], np.float64) - np.asarray(new["bbox"], np.float64))
+    if d.max() > MOVED_PX:
+        out.append({"kind": "box_moved", "detail": "box " + ", ".join(
+            f"{k} {a:g} -> {b:g}" for k, a, b, dk in zip("xywh", old["bbox"], new["bbox"], d) if dk > MOVED_PX)})
+    ko = np.asarray(old.get("keypoints") or [0] * 51, np.float64).reshape(NUM_KEYPOINTS, 3)
+    kn = np.asarray(new.get("keypoints") or [0] * 51, np.float64).reshape(NUM_KEYPOINTS, 3)
+    both = (ko[:, 2] > 0) & (kn[:, 2] > 0)
+    dist = np.hypot(*(ko[:, :2] - kn[:, :2]).T)
+    moved = np.flatnonzero(both & (dist > MOVED_PX))
+    if len(moved):
+        out.append({"kind": "keypoints_moved", "keypoints": [KEYPOINT_NAMES[j] for j in moved],
+                    "detail": ", ".join(f"{KEYPOINT_NAMES[j]} {dist[j]:.2f} px" for j in moved)})
+    flipped = np.flatnonzero(ko[:, 2] != kn[:, 2])
+    if len(flipped):
+        out.append({"kind": "visibility_changed", "keypoints": [KEYPOINT_NAMES[j] for j in flipped],
+                    "detail": ", ".join(f"{KEYPOINT_NAMES[j]} v={int(ko[j, 2])} -> {int(kn[j, 2])}" for j in flipped)})
+    return out
+
+
+KINDS = ("added", "removed", "box_moved", "keypoints_moved", "visibility_changed", "dont_care_changed")
+
+
+def change_log(base: PersonSet, corrected: Corrected, *, export: str = "", base_fingerprint: str = "") -> dict[str, Any]:
+    """What changed per image and annotation, the totals, and the totals per annotator."""
+    old_by, new_by = base.by_image(), corrected.persons.by_image()
+    olds_all, news_all = base.annotation_records, corrected.persons.annotation_records
+    images, summary = [], Counter()
+    per: dict[str, Counter] = {}
+    for im in base.image_records:
+        img = int(im["id"])
+        if img not in corrected.annotator_of_image:
+            continue
+        who = corrected.annotator_of_image[img]
+        counts = per.setdefault(who, Counter())
+        counts["tasks"] += 1
+        olds = [olds_all[r] for r in old_by.get(img, np.zeros(0, np.int64)).tolist()]
+        news = [news_all[r] for r in new_by.get(img, np.zeros(0, np.int64)).tolist()]
+        pairs = greedy_iou_pairs([o["bbox"] for o in olds], [n["bbox"] for n in news], 0.5)
+        changes = []
+        for i, j in pairs:
+            for c in _person_changes(olds[i], news[j]):
+                changes.append({"annotation_id": news[j]["id"], "old_id": olds[i]["id"], **c})
+        matched_o, matched_n = {i for i, _ in pairs}, {j for _, j in pairs}
+        changes += [{"kind": "removed", "old_id": o["id"], "detail": f"box {o['bbox']}"}
+                    for i, o in enumerate(olds) if i not in matched_o]
+        changes += [{"kind": "added", "annotation_id": n["id"],
+                     "detail": f"{'dont_care' if n.get('iscrowd') else 'person'} box {n['bbox']}"
+                               + (f", {n.get('num_keypoints', 0)} keypoints" if "keypoints" in n else "")}
+                    for j, n in enumerate(news) if j not in matched_n]
+        for c in changes:
+            summary[c["kind"]] += 1
+            counts[c["kind"]] += 1
+        summary["unchanged"] += sum(1 for i, j in pairs if not _person_changes(olds[i], news[j]))
+        if changes:
+            images.append({"image_id": img, "file_name": im["file_name"], "task_id": corrected.task_of_image.get(img),
+                           "annotator": who, "changes": changes})
+    return {"base": base.source, "base_images_sha256": base_fingerprint, "export": export,
+            "tasks": corrected.tasks, "visibility_not_chosen": corrected.visibility_missing,
+            "summary": {k: summary.get(k, 0) for k in (*KINDS, "unchanged")},
+            "by_annotator": {who: {k: c.get(k, 0) for k in ("tasks", *KINDS)} for who, c in sorted(per.items())},
+            "images": images}
+
+
+def format_change_log(log: Mapping[str, Any], limit: int = 20) -> str:
+    """The change log as a person reads it."""
+    t, s = log["tasks"], log["summary"]
+    lines = [f"{t['total']} tasks: {t['annotated']} annotated, {t['skipped']} skipped, {t['unfinished']} unfinished, "
+             f"{t['not_annotated']} not annotated, {t['not_reviewed']} pre-filled and never saved "
+             "(all but the annotated keep the base annotations)"
+             + (f"; {t['with_several_annotations']} with several annotations (the ground-truth one or the latest used)"
+                if t["with_several_annotations"] else ""),
+             "changes: " + ", ".join(f"{s[k]} {k.replace('_', ' ')}" for k in (*KINDS, "unchanged"))]
+    if log.get("visibility_not_chosen"):
+        lines.append(f"  {log['visibility_not_chosen']} keypoint(s) had no visibility chosen: taken as visible")
+    for who, c in log["by_annotator"].items():
+        done = ", ".join(f"{c[k]} {k.replace('_', ' ')}" for k in KINDS if c[k]) or "no change"
+        lines.append(f"  {who}: {c['tasks']} task(s): {done}")
+    shown_n = 0
+    for im in log["images"]:
+        for c in im["changes"]:
+            if shown_n == limit:
+                lines.append("  ... (every change is in the change log file)")
+                return "\n".join(lines)
+            ident = c.get("annotation_id", c.get("old_id"))
+            lines.append(f"  image {im['image_id']} {im['file_name']}: annotation {ident} {c['kind'].replace('_', ' ')}: "
+                         f"{c['detail']}")
+            shown_n += 1
+    return "\n".join(lines)

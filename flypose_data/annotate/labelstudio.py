@@ -1,0 +1,385 @@
+"""Label Studio's JSON format: the labeling config, tasks with pre-labels, and exports read back.
+
+One writer (`tasks`, `label_config`) and one reader (`read_export` -> `import_tasks`), as a
+format plugin. The live server (`client.py`) and the offline import use the same reader.
+
+Regions (values are percentages of the image, as Label Studio stores them):
+- a person or don't-care box: `rectanglelabels` from `box`, label `person` or `dont_care`;
+- a keypoint: `keypointlabels` from `kp`, label the COCO name, and `parentID` = its box's region
+  id: Label Studio's own link of a region to its parent, so points never mix between persons;
+- its visibility: a per-region `choices` result from `visibility` with the keypoint's own id
+  (`visible` is v=2, `occluded` v=1; a point left out is v=0).
+Region ids of pre-filled ground truth are `a<annotation id>` (`a12_nose` for its points): an
+annotation whose regions come back as they were sent is written back as the base record itself.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from ..core import PersonSet
+from ..core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS
+from ..errors import FlyposeError, shown
+from ..io import read_json
+
+BOX, KP, VIS, IMAGE = "box", "kp", "visibility", "image"
+PERSON, DONT_CARE = "person", "dont_care"
+VISIBLE, OCCLUDED = "visible", "occluded"
+V_OF_CHOICE = {VISIBLE: 2, OCCLUDED: 1}
+CHOICE_OF_V = {2: VISIBLE, 1: OCCLUDED}
+# px a value may move through percent and back and still count as untouched
+UNTOUCHED_PX = 1e-6
+# decimals of px written for a corrected value (Label Studio's percent round trip is ~1e-13 px)
+PX_DECIMALS = 4
+# task data keys this toolkit writes (Label Studio shows them as data manager columns)
+DATA_KEYS = ("flypose_image_id", "flypose_file_name", "flypose_base", "flypose_base_images_sha256",
+             "flypose_priority", "flypose_reason")
+
+_COLOURS = ("#e6194b", "#3cb44b", "#ffe119", "#4363d8", "#f58231", "#911eb4", "#46f0f0", "#f032e6",
+            "#bcf60c", "#fabebe", "#008080", "#e6beff", "#9a6324", "#fffac8", "#800000", "#aaffc3", "#808000")
+
+
+def label_config() -> str:
+    """The labeling config matching `tasks` and read by `import_tasks` (names from core.keypoints)."""
+    points = "\n".join(f'    <Label value={quoteattr(n)} background="{_COLOURS[i]}"/>'
+                       for i, n in enumerate(KEYPOINT_NAMES))
+    return f"""<View>
+  <Header value="$flypose_file_name"/>
+  <Image name="{IMAGE}" value="$image" zoom="true" zoomControl="true" rotateControl="false"/>
+  <RectangleLabels name="{BOX}" toName="{IMAGE}" strokeWidth="2">
+    <Label value="{PERSON}" background="#2e7d32"/>
+    <Label value="{DONT_CARE}" background="#9e9e9e"/>
+  </RectangleLabels>
+  <KeyPointLabels name="{KP}" toName="{IMAGE}" strokeWidth="1">
+{points}
+  </KeyPointLabels>
+  <View visibleWhen="region-selected" whenTagName="{KP}">
+    <Header value="Keypoint visibility"/>
+    <Choices name="{VIS}" toName="{IMAGE}" perRegion="true" choice="single" showInline="true">
+      <Choice value="{VISIBLE}"/>
+      <Choice value="{OCCLUDED}"/>
+    </Choices>
+  </View>
+</View>
+"""
+
+
+def images_fingerprint(persons: PersonSet) -> str:
+    """A set's identity as annotation files carry it: sha256 of its (image id, file name) pairs, so
+    corrected annotations keep it and another set (ids collide: every built set starts at 1) has
+    another one."""
+    h = hashlib.sha256()
+    for im in sorted(persons.image_records, key=lambda r: r["id"]):
+        h.update(f"{im['id']}\t{im['file_name']}\n".encode())
+    return h.hexdigest()
+
+
+# ---------------------------------------------------------------- writing tasks
+
+
+def _pct(v: float, size: float) -> float:
+    return float(v) / float(size) * 100.0
+
+
+def _region_base(width: float, height: float) -> dict[str, Any]:
+    return {"to_name": IMAGE, "original_width": int(width), "original_height": int(height), "image_rotation": 0}
+
+
+def person_regions(rid: str, bbox: Sequence[float], iscrowd: int, keypoints: np.ndarray | None,
+                   width: float, height: float, box_score: float | None = None,
+                   keypoint_scores: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """The regions of one person (or don't-care box): the box, its labelled points (v > 0) linked to
+    it by `parentID`, and one visibility choice per point."""
+    base = _region_base(width, height)
+    x, y, w, h = (float(v) for v in bbox)
+    box = {"id": rid, "from_name": BOX, "type": "rectanglelabels", **base,
+           "value": {"x": _pct(x, width), "y": _pct(y, height), "width": _pct(w, width),
+                     "height": _pct(h, height), "rotation": 0,
+                     "rectanglelabels": [DONT_CARE if iscrowd else PERSON]}}
+    if box_score is not None:
+        box["score"] = float(box_score)
+    out = [box]
+    if keypoints is None or iscrowd:
+        return out
+    for j in np.flatnonzero(keypoints[:, 2] > 0).tolist():
+        kx, ky, v = keypoints[j]
+        geometry = {"x": _pct(kx, width), "y": _pct(ky, height), "width": 0.5}
+        kid = f"{rid}_{KEYPOINT_NAMES[j]}"
+        point = {"id": kid, "parentID": rid, "from_name": KP, "type": "keypointlabels", **base,
+                 "value": {**geometry, "keypointlabels": [KEYPOINT_NAMES[j]]}}
+        if keypoint_scores is not None:
+            point["score"] = float(keypoint_scores[j])
+        out.append(point)
+        out.append({"id": kid, "from_name": VIS, "type": "choices", **base,
+                     "value": {**geometry, "choices": [CHOICE_OF_V.get(int(v), VISIBLE)]}})
+    return out
+
+
+def image_url(path: str | os.PathLike, document_root: str | os.PathLike) -> str:
+    """The URL Label Studio serves a local file under: `/data/local-files/?d=<path under the root>`."""
+    root = Path(document_root).resolve()
+    p = Path(path).resolve()
+    try:
+        rel = p.relative_to(root)
+    except ValueError:
+        raise FlyposeError(f"{path}: not under the Label Studio document root {root}; start Label Studio with "
+                           "LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT set to a folder above the images "
+                           "(scripts/label-studio.sh start --root DIR), or give --document-root") from None
+    if len(rel.parts) < 2:
+        raise FlyposeError(f"{path}: lies directly in the document root {root}; Label Studio serves only files in a "
+                           "subfolder of it: use a document root one folder higher")
+    return "/data/local-files/?d=" + rel.as_posix()
+
+
+def make_tasks(persons: PersonSet, urls: Sequence[str], *, results: Sequence[Mapping[str, Any]] | None = None,
+               model_version: str = "flypose-data", kpt_threshold: float = 0.2,
+               priority: Mapping[int, tuple[float, str]] | None = None) -> list[dict[str, Any]]:
+    """One task per image of `persons` (urls[i] is images[i]'s URL). With `results` (COCO results,
+    boxes or keypoints with per-point confidences), they are the task's `predictions`: points above
+    `kpt_threshold` as `visible` with their score. Without, the set's own annotations are a
+    pre-filled annotation to correct. `priority` {image id: (score, reason)} goes into the data."""
+    base_name, fingerprint = Path(persons.source).name, images_fingerprint(persons)
+    by_image = persons.by_image()
+    by_result: dict[int, list[Mapping[str, Any]]] = {}
+    for r in results or ():
+        by_result.setdefault(int(r["image_id"]), []).append(r)
+    tasks = []
+    for im, url in zip(persons.image_records, urls):
+        w, h = im.get("width"), im.get("height")
+        if not (isinstance(w, (int, float)) and isinstance(h, (int, float)) and w > 0 and h > 0):
+            raise FlyposeError(f"{persons.source}: image {im['id']} ({im['file_name']}) has no width/height; "
+                               "Label Studio regions are percentages of the image: fill them in first")
+        score, reason = (priority or {}).get(int(im["id"]), (0.0, ""))
+        task: dict[str, Any] = {"data": {"image": url, "flypose_image_id": int(im["id"]),
+                                         "flypose_file_name": im["file_name"], "flypose_base": base_name,
+                                         "flypose_base_images_sha256": fingerprint,
+                                         "flypose_priority": round(float(score), 6), "flypose_reason": reason}}
+        if results is not None:
+            regions, scores = [], []
+            for i, r in enumerate(sorted(by_result.get(int(im["id"]), []), key=lambda r: -float(r.get("score", 0)))):
+                kp = np.asarray(r["keypoints"], np.float64).reshape(NUM_KEYPOINTS, 3) if "keypoints" in r else None
+                conf = None
+                if kp is not None:
+                    conf = kp[:, 2].copy()
+                    kp = kp.copy()
+                    kp[:, 2] = np.where(conf > kpt_threshold, 2, 0)
+                s = float(r.get("score", 1.0))
+                regions += person_regions(f"p{i}", r["bbox"], 0, kp, w, h, box_score=s, keypoint_scores=conf)
+                scores.append(s)
+            task["predictions"] = [{"model_version": model_version, "result": regions,
+                                    "score": round(float(np.mean(scores)), 6) if scores else 0.0}]
+        else:
+            rows = by_image.get(int(im["id"]), np.zeros(0, np.int64))
+            regions = []
+            for r in rows.tolist():
+                kp = persons.keypoints[r] if persons.has_keypoints[r] else None
+                regions += person_regions(f"a{int(persons.annotation_ids[r])}", persons.boxes[r],
+                                          int(persons.iscrowd[r]), kp, w, h)
+            task["annotations"] = [{"result": regions, "ground_truth": False}]
+        tasks.append(task)
+    return tasks
+
+
+# ---------------------------------------------------------------- reading exports back
+
+
+@dataclass
+class RegionPerson:
+    """One box of an annotation with its points, in px (x, y, v: v=0 where not labelled)."""
+
+    region_id: str
+    bbox: list[float]
+    iscrowd: int
+    keypoints: np.ndarray
+    visibility_missing: int = 0
+
+
+@dataclass
+class TaskOutcome:
+    """What one task gave: the annotation used (None: skipped, unfinished or not annotated)."""
+
+    task_id: Any
+    image_id: int
+    status: str                      # annotated | skipped | unfinished | not_annotated | not_reviewed
+    persons: list[RegionPerson] = field(default_factory=list)
+    annotation: dict[str, Any] | None = None
+    annotations_total: int = 0
+
+
+def read_export(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """A Label Studio JSON export (a list of tasks), checked as far as this reader relies on it."""
+    data = read_json(path)
+    if not isinstance(data, list) or not all(isinstance(t, dict) and isinstance(t.get("data"), dict) for t in data):
+        raise FlyposeError(f"{path}: not a Label Studio JSON export (expected a list of tasks with 'data'); "
+                           "export the project as 'JSON' (not JSON-MIN or CSV)")
+    return data
+
+
+def _where(source: str, task: Mapping[str, Any]) -> str:
+    name = task.get("data", {}).get("flypose_file_name", "?")
+    return f"{source}: task {task.get('id', '?')} ({name})"
+
+
+def check_task_belongs(task: Mapping[str, Any], base: PersonSet, fingerprint: str, names: Mapping[int, str],
+                       source: str) -> int:
+    """The base image id of `task`, or an error: another base set, or an image not in it."""
+    data = task["data"]
+    where = _where(source, task)
+    got = data.get("flypose_base_images_sha256")
+    if got is None or "flypose_image_id" not in data:
+        raise FlyposeError(f"{where}: has no flypose_image_id/flypose_base_images_sha256: not a task made by "
+                           "'flypose-data annotate tasks'")
+    if got != fingerprint:
+        raise FlyposeError(f"{where}: made from another set ({data.get('flypose_base', '?')}, images sha256 "
+                           f"{str(got)[:12]}) than the base {base.source} ({fingerprint[:12]}); give the set the "
+                           "tasks were made from as --base")
+    image_id = data["flypose_image_id"]
+    if type(image_id) is not int or names.get(image_id) != data.get("flypose_file_name"):
+        raise FlyposeError(f"{where}: image {shown(image_id)} {shown(data.get('flypose_file_name'))} is not an image "
+                           f"of the base set {base.source}")
+    return image_id
+
+
+def chosen_annotation(task: Mapping[str, Any]) -> tuple[str, dict[str, Any] | None, int]:
+    """(status, the annotation to use, how many annotations the task has). The one marked
+    ground truth wins, else the last updated submitted one; a task whose every annotation was
+    skipped is 'skipped'; one with drafts only is 'unfinished'; one whose pre-filled annotation
+    nobody saved is 'not_reviewed'."""
+    anns = [a for a in task.get("annotations") or [] if isinstance(a, dict)]
+    done = [a for a in anns if not a.get("was_cancelled")]
+    if not done:
+        if anns:
+            return "skipped", None, len(anns)
+        return ("unfinished" if task.get("drafts") else "not_annotated"), None, 0
+    # a pre-filled annotation imported with the task and never saved by a person has neither
+    # `updated_by` nor `lead_time`: the task was not reviewed, whatever it holds
+    saved = [a for a in done if a.get("updated_by") is not None or a.get("lead_time") is not None]
+    if not saved:
+        return "not_reviewed", None, len(done)
+    gt = [a for a in saved if a.get("ground_truth")]
+    pick = (gt or sorted(saved, key=lambda a: (str(a.get("updated_at") or ""), str(a.get("id")))))[-1]
+    return "annotated", pick, len(saved)
+
+
+def regions_to_persons(result: Any, width: float, height: float, where: str) -> list[RegionPerson]:
+    """The persons of one annotation's `result` list, in px. Errors name the region."""
+    if not isinstance(result, list):
+        raise FlyposeError(f"{where}: annotation result is not a list")
+    boxes: dict[str, RegionPerson] = {}
+    points: list[tuple[dict, str]] = []
+    vis: dict[str, int] = {}
+    for i, reg in enumerate(result):
+        if not isinstance(reg, dict) or not isinstance(reg.get("value"), dict):
+            raise FlyposeError(f"{where}: result[{i}] is not a region")
+        val, kind, rid = reg["value"], reg.get("from_name"), str(reg.get("id"))
+        ow, oh = reg.get("original_width"), reg.get("original_height")
+        if kind in (BOX, KP) and ow is not None and (ow, oh) != (int(width), int(height)):
+            raise FlyposeError(f"{where}: region {rid} was drawn on a {ow}x{oh} image, the base image is "
+                               f"{int(width)}x{int(height)}: not this image")
+        try:
+            if kind == BOX:
+                labels = val.get("rectanglelabels") or []
+                if labels not in ([PERSON], [DONT_CARE]):
+                    raise FlyposeError(f"{where}: box {rid} has labels {shown(labels)}; expected one of "
+                                       f"{PERSON!r}, {DONT_CARE!r} (is the project's labeling config flypose-data's?)")
+                if abs(float(val.get("rotation", 0) or 0)) > 1e-9:
+                    raise FlyposeError(f"{where}: box {rid} is rotated {val['rotation']} deg; COCO boxes are "
+                                       "axis-aligned: set its rotation to 0")
+                x, y = float(val["x"]) * width / 100, float(val["y"]) * height / 100
+                w, h = float(val["width"]) * width / 100, float(val["height"]) * height / 100
+                if not all(map(math.isfinite, (x, y, w, h))) or w <= 0 or h <= 0:
+                    raise FlyposeError(f"{where}: box {rid} has no area")
+                boxes[rid] = RegionPerson(rid, [x, y, w, h], int(labels == [DONT_CARE]),
+                                          np.zeros((NUM_KEYPOINTS, 3)))
+            elif kind == KP:
+                points.append((reg, rid))
+            elif kind == VIS:
+                choice = (val.get("choices") or [None])[0]
+                if choice not in V_OF_CHOICE:
+                    raise FlyposeError(f"{where}: keypoint {rid} has visibility {shown(choice)}; expected "
+                                       f"{VISIBLE!r} or {OCCLUDED!r}")
+                vis[rid] = V_OF_CHOICE[choice]
+            else:
+                raise FlyposeError(f"{where}: region {rid} comes from {shown(kind)}, which flypose-data's labeling "
+                                   "config does not have: a project with another labeling config?")
+        except (KeyError, TypeError, ValueError):
+            raise FlyposeError(f"{where}: region {rid} has a malformed value {shown(val)}") from None
+    for reg, rid in points:
+        val = reg["value"]
+        parent = reg.get("parentID")
+        labels = val.get("keypointlabels") or []
+        if len(labels) != 1 or labels[0] not in KEYPOINT_NAMES:
+            raise FlyposeError(f"{where}: keypoint {rid} has labels {shown(labels)}; expected one COCO keypoint name")
+        if parent not in boxes:
+            raise FlyposeError(f"{where}: keypoint {rid} ({labels[0]}) belongs to no box (no parentID of a person "
+                               "box): in Label Studio, select the person's box, then add the point")
+        owner = boxes[parent]
+        if owner.iscrowd:
+            raise FlyposeError(f"{where}: keypoint {rid} ({labels[0]}) belongs to a dont_care box {parent}")
+        j = KEYPOINT_NAMES.index(labels[0])
+        if owner.keypoints[j, 2] > 0:
+            raise FlyposeError(f"{where}: box {parent} has {labels[0]} twice; delete one")
+        try:
+            x, y = float(val["x"]) * width / 100, float(val["y"]) * height / 100
+        except (KeyError, TypeError, ValueError):
+            raise FlyposeError(f"{where}: keypoint {rid} has a malformed value {shown(val)}") from None
+        if rid in vis:
+            v = vis[rid]
+        else:  # no choice made: a point that was drawn was seen
+            v = 2
+            owner.visibility_missing += 1
+        owner.keypoints[j] = (x, y, v)
+    return list(boxes.values())
+
+
+def outside_box(person: RegionPerson, margin: float) -> list[str]:
+    """Names of labelled points beyond `margin` (a fraction of the box) outside the box, as
+    `validate`'s kpt.outside_box counts them."""
+    x, y, w, h = person.bbox
+    kp = person.keypoints
+    lab = kp[:, 2] > 0
+    off = lab & ((kp[:, 0] < x - margin * w) | (kp[:, 0] > x + w + margin * w)
+                 | (kp[:, 1] < y - margin * h) | (kp[:, 1] > y + h + margin * h))
+    return [KEYPOINT_NAMES[j] for j in np.flatnonzero(off)]
+
+
+def task_outcomes(tasks: Iterable[Mapping[str, Any]], base: PersonSet, source: str,
+                  margin: float = 0.1) -> list[TaskOutcome]:
+    """Every task checked against `base` (all errors come before anything is written)."""
+    fingerprint = images_fingerprint(base)
+    names = {int(im["id"]): im["file_name"] for im in base.image_records}
+    sizes = {int(im["id"]): (im.get("width"), im.get("height")) for im in base.image_records}
+    out, seen = [], {}
+    for task in tasks:
+        image_id = check_task_belongs(task, base, fingerprint, names, source)
+        where = _where(source, task)
+        if image_id in seen:
+            raise FlyposeError(f"{where}: image {image_id} is also task {seen[image_id]}'s; one task per image")
+        seen[image_id] = task.get("id")
+        status, ann, n = chosen_annotation(task)
+        outcome = TaskOutcome(task.get("id"), image_id, status, annotation=ann, annotations_total=n)
+        if ann is not None:
+            w, h = sizes[image_id]
+            outcome.persons = regions_to_persons(ann.get("result"), w, h, where)
+            for p in outcome.persons:
+                off = outside_box(p, margin)
+                if off:
+                    raise FlyposeError(f"{where}: keypoints {', '.join(off)} of box {p.region_id} lie outside it "
+                                       f"(margin {margin:g} of the box); move them, or the box")
+        out.append(outcome)
+    return out
+
+
+def provenance(task_id: Any, ann: Mapping[str, Any], annotators: Callable[[Any], str]) -> dict[str, Any]:
+    """Who made an annotation and when, as Label Studio records it."""
+    return {"tool": "label-studio", "task_id": task_id, "annotation_id": ann.get("id"),
+            "annotator": annotators(ann.get("completed_by")), "created_at": ann.get("created_at"),
+            "updated_at": ann.get("updated_at"), "lead_time_s": ann.get("lead_time")}

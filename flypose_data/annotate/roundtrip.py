@@ -1,0 +1,143 @@
+"""The annotation round trip as the CLI runs it: tasks out of a set, corrections back into it.
+
+`make_review_tasks` (tasks with pre-labels, in review order) and `import_corrections` (an export
+read back onto its base set, with the change log) are what `annotate tasks`, `pull` and
+`import` call; `write_corrections` writes the corrected set and its change log together, after
+every check has passed.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from ..core import PersonSet
+from ..core.built_set import load_with_images
+from ..errors import FlyposeError
+from ..io import check_outputs, read_json, write_json
+from .corrections import Corrected, apply_corrections, change_log
+from .labelstudio import image_url, images_fingerprint, make_tasks, task_outcomes
+from .queue import check_results, priorities, queue_order, read_findings
+
+DOCUMENT_ROOT_ENV = "LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT"
+
+
+def document_root(value: str | os.PathLike | None) -> Path:
+    root = value or os.environ.get(DOCUMENT_ROOT_ENV)
+    if not root:
+        raise FlyposeError(f"give --document-root DIR (the folder Label Studio serves local files from; the server's "
+                           f"{DOCUMENT_ROOT_ENV})")
+    return Path(root)
+
+
+@dataclass
+class ModelPrelabels:
+    results: list[dict]
+    flip_spread: list[float] | None
+    model_version: str
+
+
+def predict_prelabels(data: str | Path, detector: str | Path | None, pose: str | Path | None,
+                      images_root: str | Path | None = None, det_threshold: float = 0.3,
+                      kpt_threshold: float = 0.2, with_flip_spread: bool = False) -> ModelPrelabels:
+    """Run `predict`'s pipeline on the set's images (a lower box threshold than `predict`'s: a
+    person correcting pre-labels deletes a false box faster than she draws a missed one)."""
+    import numpy as np
+
+    from ..core.built_set import read_image
+    from ..predict.models import load_detector, load_pose
+    from ..predict.pipeline import predict
+
+    det = load_detector(detector) if detector else None
+    pos = load_pose(pose) if pose else None
+    res = predict(str(data), det, pos, images_root=images_root, det_threshold=det_threshold,
+                  kpt_threshold=kpt_threshold)
+    spread = None
+    if with_flip_spread and pos is not None:
+        persons, images = load_with_images(data, images_root)
+        by_image: dict[int, list[int]] = {}
+        for i, r in enumerate(res.results):
+            by_image.setdefault(r["image_id"], []).append(i)
+        spread = [0.0] * len(res.results)
+        names = {int(im["id"]): im["file_name"] for im in persons.image_records}
+        for img, idx in by_image.items():
+            frame = read_image(images, names[img])
+            values = pos.flip_spread(frame, np.array([res.results[i]["bbox"] for i in idx]))
+            for i, v in zip(idx, values.tolist()):
+                spread[i] = v
+    version = " + ".join(Path(p).name for p in (detector, pose) if p)
+    return ModelPrelabels(res.results, spread, f"flypose-data predict {version}")
+
+
+def make_review_tasks(data: str | Path, *, images_root: str | Path | None = None,
+                      root: str | os.PathLike | None = None, results: str | Path | list[dict] | None = None,
+                      prelabels: ModelPrelabels | None = None, findings: str | Path | None = None,
+                      priority: str = "order", limit: int | None = None, kpt_threshold: float = 0.2) -> list[dict]:
+    """Label Studio tasks for the images of `data`, worst first under `priority`, at most `limit`."""
+    persons, images = load_with_images(data, images_root)
+    root = document_root(root)
+    model_version = "flypose-data"
+    spread = None
+    res_list: list[dict] | None = None
+    if prelabels is not None:
+        res_list, spread, model_version = prelabels.results, prelabels.flip_spread, prelabels.model_version
+    elif results is not None:
+        if isinstance(results, list):
+            res_list = check_results(results, persons, "<results>")
+        else:
+            res_list = check_results(read_json(results), persons, results)
+            model_version = f"flypose-data results {Path(results).name}"
+    found = read_findings(findings, persons) if findings is not None else None
+    scores = priorities(persons, priority, results=res_list, findings=found, kpt_threshold=kpt_threshold,
+                        flip_spread=spread)
+    rows = queue_order(persons, scores)
+    if limit is not None:
+        rows = rows[:limit]
+    chosen = persons.subset(rows)  # the set's order; the tasks are put in queue order below
+    urls = []
+    for im in chosen.image_records:
+        path = images.path(im["file_name"])
+        if path is None or not path.is_file():
+            raise FlyposeError(f"{persons.source}: image {im['id']} {im['file_name']} is not at {path}; "
+                               "give --images-root")
+        urls.append(image_url(path, root))
+    chosen.source = persons.source
+    tasks = make_tasks(chosen, urls, results=res_list, model_version=model_version, kpt_threshold=kpt_threshold,
+                       priority=scores)
+    rank = {int(persons.image_ids[r]): k for k, r in enumerate(rows.tolist())}
+    tasks.sort(key=lambda t: rank[t["data"]["flypose_image_id"]])
+    fingerprint = images_fingerprint(persons)
+    for t in tasks:  # the identity is the whole base set's, not the subset's: pull reads back onto the base
+        t["data"]["flypose_base_images_sha256"] = fingerprint
+    return tasks
+
+
+def import_corrections(tasks: Sequence[dict], base: str | Path | PersonSet, source: str, *,
+                       annotators: Callable[[Any], str] | None = None, margin: float = 0.1) -> tuple[Corrected, dict]:
+    """The corrected set and its change log (every check runs before anything is written)."""
+    persons = PersonSet.from_coco(base)
+    outcomes = task_outcomes(tasks, persons, source, margin=margin)
+    corrected = apply_corrections(persons, outcomes, **({"annotators": annotators} if annotators else {}))
+    corrected.persons.source = str(source)
+    return corrected, change_log(persons, corrected, export=str(source), base_fingerprint=images_fingerprint(persons))
+
+
+def changes_path(output: str | Path) -> Path:
+    output = Path(output)
+    return output.with_name(output.stem + ".changes.json")
+
+
+def check_correction_outputs(output: str | Path, base: str | Path, changes: str | Path | None = None,
+                             export: str | Path | None = None) -> Path:
+    """The change log's path; refuses an output over the base (or the export) before any work."""
+    changes = Path(changes) if changes else changes_path(output)
+    check_outputs({"-o": output, "--changes": changes}, {"--base": base, "EXPORT": export})
+    return changes
+
+
+def write_corrections(corrected: Corrected, log: dict, output: str | Path, changes: str | Path) -> None:
+    """The change log first, then the set: a set on disk always has its change log beside it."""
+    write_json(changes, log, indent=True)
+    corrected.persons.save(output)

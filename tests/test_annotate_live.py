@@ -1,0 +1,361 @@
+"""The annotation round trip through a real Label Studio 1.23.2 on 127.0.0.1 (scripts/label-studio.sh
+installs it into a venv of its own and starts it), and its labeling page in a real headless Chromium.
+
+The test acts as an annotator would, through Label Studio's own API: it moves a box, deletes a
+person, adds one, changes a keypoint's visibility, marks a don't-care region and skips a task,
+then pulls and compares the corrected set with what was done, field by field.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from flypose_data.cli import main
+from flypose_data.core import PersonSet
+from flypose_data.core.keypoints import KEYPOINT_NAMES
+
+REPO = Path(__file__).resolve().parents[1]
+CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
+
+pytest.importorskip("label_studio_sdk")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ls-root")
+    subprocess.run([sys.executable, str(REPO / "scripts/make_release_example.py"), str(root / "example")],
+                   check=True, capture_output=True)
+    data = tmp_path_factory.mktemp("ls-data")
+    port = _free_port()
+    out = subprocess.run(["bash", str(REPO / "scripts/label-studio.sh"), "start", "--root", str(root), "--data",
+                          str(data), "--port", str(port), "--email", "ann@flypose.local"],
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    info = dict(line.split(" ", 1) for line in out.stdout.strip().splitlines())
+    info.update(root=root, example=root / "example", password=(data / "password").read_text())
+    try:
+        yield info
+    finally:
+        subprocess.run(["bash", str(REPO / "scripts/label-studio.sh"), "stop", "--data", str(data)], timeout=60)
+
+
+@pytest.fixture
+def env(server, monkeypatch):
+    monkeypatch.setenv("LABEL_STUDIO_TOKEN_FILE", server["token_file"])
+    monkeypatch.setenv("LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT", str(server["root"]))
+    monkeypatch.delenv("LABEL_STUDIO_API_KEY", raising=False)
+    return server
+
+
+def _sdk(server):
+    from label_studio_sdk import LabelStudio
+
+    return LabelStudio(base_url=server["url"], api_key=Path(server["token_file"]).read_text())
+
+
+def _invoke(args):
+    res = CliRunner().invoke(main, args)
+    return res
+
+
+def _results(base: PersonSet) -> list[dict]:
+    """Model-like results: the ground truth with confident points, scores 0.9 down."""
+    out = []
+    for k, a in enumerate(base.annotation_records):
+        kp = np.asarray(a["keypoints"], np.float64).reshape(17, 3)
+        kp[:, 2] = np.where(kp[:, 2] > 0, 0.9, 0.05)
+        out.append({"image_id": a["image_id"], "category_id": 1, "bbox": a["bbox"], "score": 0.9 - 0.01 * k,
+                    "keypoints": kp.ravel().tolist()})
+    return out
+
+
+def _px(region, w, h):
+    v = region["value"]
+    return [v["x"] * w / 100, v["y"] * h / 100] + ([v["width"] * w / 100, v["height"] * h / 100]
+                                                    if "height" in v else [])
+
+
+def test_round_trip_through_a_live_server(env, tmp_path):
+    example = env["example"]
+    base_path = example / "annotations.json"
+    base = PersonSet.from_coco(base_path)
+    (tmp_path / "r.json").write_text(json.dumps(_results(base)))
+    res = _invoke(["annotate", "tasks", str(base_path), "--images-root", str(example / "images"),
+                   "--results", str(tmp_path / "r.json"), "--priority", "uncertainty", "-o", str(tmp_path / "tasks.json")])
+    assert res.exit_code == 0, res.output
+    res = _invoke(["annotate", "push", str(tmp_path / "tasks.json"), "--url", env["url"], "--project", "round-trip"])
+    assert res.exit_code == 0, res.output
+    assert "imported 6 task(s)" in res.output
+    res = _invoke(["annotate", "push", str(tmp_path / "tasks.json"), "--url", env["url"], "--project", "round-trip"])
+    assert res.exit_code == 0 and "imported 0 task(s), 6 already there" in res.output, res.output
+
+    ls = _sdk(env)
+    proj = [p for p in ls.projects.list() if p.title == "round-trip"][0]
+    tasks = {t.data["flypose_image_id"]: t for t in ls.tasks.list(project=proj.id)}
+    assert len(tasks) == 6
+    # the image is served to a logged-in client through the local storage entry
+    import httpx
+    access = httpx.post(env["url"] + "/api/token/refresh/", json={"refresh": Path(env["token_file"]).read_text()}).json()["access"]
+    first = next(iter(tasks.values()))
+    r = httpx.get(env["url"] + first.data["image"], headers={"Authorization": f"Bearer {access}"})
+    assert r.status_code == 200 and cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR) is not None
+
+    by_image = base.by_image()
+    sizes = {im["id"]: (im["width"], im["height"]) for im in base.image_records}
+    multi = [i for i, rows in by_image.items() if len(rows) >= 2]
+    ids = sorted(tasks)
+    # the widest person with points: a 1.5 px move keeps its points within validate's margin of the box
+    widest = max((a for a in base.annotation_records if a["num_keypoints"]), key=lambda a: a["bbox"][2])
+    img_move = widest["image_id"]
+    img_delete = [i for i in multi if i != img_move][0]
+    img_dc, img_skip = [i for i in ids if i not in (img_move, img_delete)][:2]
+
+    def prediction(image_id):
+        return json.loads(json.dumps(ls.predictions.list(task=tasks[image_id].id)[0].result))
+
+    # 1. move a box by +1.5 px in x, and mark its first keypoint occluded
+    result = prediction(img_move)
+    w, h = sizes[img_move]
+    rank = [a["id"] for a in base.annotation_records if a["image_id"] == img_move].index(widest["id"])
+    box = next(r for r in result if r["id"] == f"p{rank}")
+    box["value"]["x"] += 1.5 / w * 100
+    first = int(np.flatnonzero(np.reshape(widest["keypoints"], (17, 3))[:, 2] == 2)[0])  # a visible point
+    vis = next(r for r in result if r["from_name"] == "visibility" and r["id"] == f"p{rank}_{KEYPOINT_NAMES[first]}")
+    vis["value"]["choices"] = ["occluded"]
+    ls.annotations.create(id=tasks[img_move].id, result=result, lead_time=12.5)
+    # 2. delete the first person (its box, points and choices), add a new person with two points
+    result = prediction(img_delete)
+    w, h = sizes[img_delete]
+    gone = next(r for r in result if r["from_name"] == "box")["id"]
+    result = [r for r in result if r["id"] != gone and not r["id"].startswith(gone + "_")]
+    geom = {"to_name": "image", "original_width": w, "original_height": h, "image_rotation": 0}
+    result.append({"id": "new1", "from_name": "box", "type": "rectanglelabels", **geom,
+                   "value": {"x": 1.0, "y": 2.0, "width": 10.0, "height": 20.0, "rotation": 0,
+                             "rectanglelabels": ["person"]}})
+    for rid, name, x, y, choice in (("new1_n", "nose", 5.0, 4.0, "visible"), ("new1_la", "left_ankle", 6.0, 20.0, "occluded")):
+        result.append({"id": rid, "parentID": "new1", "from_name": "kp", "type": "keypointlabels", **geom,
+                       "value": {"x": x, "y": y, "width": 0.5, "keypointlabels": [name]}})
+        result.append({"id": rid, "from_name": "visibility", "type": "choices", **geom,
+                       "value": {"x": x, "y": y, "width": 0.5, "choices": [choice]}})
+    ls.annotations.create(id=tasks[img_delete].id, result=result, lead_time=30.0)
+    # 3. accept the pre-labels and mark a don't-care region
+    result = prediction(img_dc)
+    w, h = sizes[img_dc]
+    result.append({"id": "dc1", "from_name": "box", "type": "rectanglelabels", "to_name": "image",
+                   "original_width": w, "original_height": h, "image_rotation": 0,
+                   "value": {"x": 50.0, "y": 50.0, "width": 25.0, "height": 25.0, "rotation": 0,
+                             "rectanglelabels": ["dont_care"]}})
+    ls.annotations.create(id=tasks[img_dc].id, result=result, lead_time=8.0)
+    # 4. skip one
+    ls.annotations.create(id=tasks[img_skip].id, result=[], was_cancelled=True, lead_time=1.0)
+
+    out = tmp_path / "corrected.json"
+    res = _invoke(["annotate", "pull", "--url", env["url"], "--project", "round-trip", "--base", str(base_path),
+                   "-o", str(out), "--export", str(tmp_path / "export.json")])
+    assert res.exit_code == 0, res.output
+    assert "6 tasks: 3 annotated, 1 skipped, 0 unfinished, 2 not annotated" in res.output, res.output
+    got = PersonSet.from_coco(out)
+    log = json.loads((tmp_path / "corrected.changes.json").read_text())
+    assert got.image_records == base.image_records  # ids, names, attributes from the base
+
+    def anns(ps, image_id):
+        return [ps.annotation_records[r] for r in ps.by_image().get(image_id, np.zeros(0, int)).tolist()]
+
+    # untouched tasks: the base annotations, bit for bit
+    for image_id in ids:
+        if image_id not in (img_move, img_delete, img_dc):
+            assert anns(got, image_id) == anns(base, image_id)
+    # 1. the moved box: +1.5 px in x, the rest within 1e-3 px, first keypoint v=1, the others as they were
+    moved = anns(got, img_move)
+    old = anns(base, img_move)
+    assert len(moved) == len(old)
+    k = int(box["id"][1:])  # prediction regions are p<rank>: results were sorted by score, as the base is
+    moved, old = moved[k:], old[k:]
+    assert moved[0]["bbox"][0] == pytest.approx(old[0]["bbox"][0] + 1.5, abs=1e-3)
+    assert moved[0]["bbox"][1:] == pytest.approx(old[0]["bbox"][1:], abs=1e-3)
+    k_new, k_old = np.reshape(moved[0]["keypoints"], (17, 3)), np.reshape(old[0]["keypoints"], (17, 3))
+    assert k_new[first, 2] == 1
+    # the model's points are pre-labelled 'visible' (a model does not know occlusion): v=2 where labelled
+    assert np.array_equal(np.delete(k_new[:, 2], first), np.delete(np.where(k_old[:, 2] > 0, 2, 0), first))
+    assert np.abs(k_new[:, :2] - k_old[:, :2]).max() < 1e-3
+    prov = moved[0]["attributes"]["annotation"]
+    assert prov["annotator"] == "ann@flypose.local" and prov["lead_time_s"] == 12.5
+    assert prov["task_id"] == tasks[img_move].id and prov["created_at"] and prov["updated_at"]
+    # 2. one person fewer, one new with exactly its two points
+    after = anns(got, img_delete)
+    assert len(after) == len(anns(base, img_delete))  # one deleted, one added
+    new = [a for a in after if a["bbox"][0] == pytest.approx(sizes[img_delete][0] * 0.01, abs=1e-3)]
+    assert len(new) == 1 and new[0]["num_keypoints"] == 2
+    kn = np.reshape(new[0]["keypoints"], (17, 3))
+    nose, ankle = KEYPOINT_NAMES.index("nose"), KEYPOINT_NAMES.index("left_ankle")
+    assert kn[nose, 2] == 2 and kn[ankle, 2] == 1 and (kn[:, 2] > 0).sum() == 2
+    assert kn[nose, 0] == pytest.approx(sizes[img_delete][0] * 0.05, abs=1e-3)
+    # 3. the don't-care region
+    dc = [a for a in anns(got, img_dc) if a["iscrowd"] == 1]
+    assert len(dc) == 1 and dc[0]["bbox"][2] == pytest.approx(sizes[img_dc][0] * 0.25, abs=1e-3)
+    # the change log says the same
+    s = log["summary"]
+    assert (s["added"], s["removed"], s["box_moved"]) == (2, 1, 1), s
+    expected_vis = 0  # persons whose flags differ: accepted 'visible' pre-labels, and the one made occluded
+    for image_id in (img_move, img_delete, img_dc):
+        for a in anns(base, image_id):
+            if image_id == img_delete and a is anns(base, img_delete)[0]:
+                continue  # deleted
+            v = np.reshape(a["keypoints"], (17, 3))[:, 2]
+            nv = np.where(v > 0, 2, 0)
+            if a["id"] == widest["id"]:
+                nv[first] = 1
+            expected_vis += int((nv != v).any())
+    assert s["visibility_changed"] == expected_vis and log["tasks"]["skipped"] == 1
+    entry = next(c for im in log["images"] if im["image_id"] == img_move for c in im["changes"]
+                 if c["kind"] == "visibility_changed" and c["old_id"] == widest["id"])
+    assert f"{KEYPOINT_NAMES[first]} v=2 -> 1" in entry["detail"]
+    assert log["by_annotator"]["ann@flypose.local"]["tasks"] == 3
+    # validate and release build take the corrected set as any set
+    res = _invoke(["validate", str(out)])
+    assert res.exit_code in (0, 1), res.output
+    meta = example / "meta/release.yaml"
+    res = _invoke(["release", "build", str(meta), "--annotations", str(out), "--images", str(example / "images"),
+                   "-o", str(tmp_path / "dist")])
+    assert res.exit_code == 0 or "expected" in res.output, res.output
+
+
+def test_prefilled_ground_truth_round_trip_is_lossless(env, tmp_path):
+    example = env["example"]
+    base_path = example / "annotations.json"
+    base = PersonSet.from_coco(base_path)
+    res = _invoke(["annotate", "tasks", str(base_path), "--images-root", str(example / "images"),
+                   "-o", str(tmp_path / "t.json")])
+    assert res.exit_code == 0, res.output
+    res = _invoke(["annotate", "push", str(tmp_path / "t.json"), "--url", env["url"], "--project", "prefilled"])
+    assert res.exit_code == 0, res.output
+    ls = _sdk(env)
+    proj = [p for p in ls.projects.list() if p.title == "prefilled"][0]
+    task = next(t for t in ls.tasks.list(project=proj.id) if len(base.by_image()[t.data["flypose_image_id"]]) >= 2)
+    ann = ls.annotations.list(id=task.id)[0]
+    result = json.loads(json.dumps(ann.result))
+    point = next(r for r in result if r["from_name"] == "kp")
+    point["value"]["y"] += 1.0
+    for r in result:  # the choice repeats its point's geometry
+        if r["from_name"] == "visibility" and r["id"] == point["id"]:
+            r["value"]["y"] = point["value"]["y"]
+    ls.annotations.update(id=ann.id, result=result, lead_time=5.0)
+    out = tmp_path / "c.json"
+    res = _invoke(["annotate", "pull", "--url", env["url"], "--project", "prefilled", "--base", str(base_path),
+                   "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "1 annotated" in res.output and "5 pre-filled and never saved" in res.output, res.output
+    got = PersonSet.from_coco(out)
+    changed_id = int(point["parentID"][1:])
+    for a, b in zip(base.annotation_records, got.annotation_records):
+        assert a["id"] == b["id"]
+        if a["id"] == changed_id:
+            assert b["bbox"] == a["bbox"] or np.allclose(b["bbox"], a["bbox"], atol=1e-3)
+            assert b["attributes"]["annotation"]["task_id"] == task.id
+            assert {k: v for k, v in b["attributes"].items() if k != "annotation"} == a.get("attributes", {})
+        else:
+            assert a == b  # untouched: the record itself
+    log = json.loads((tmp_path / "c.changes.json").read_text())
+    assert log["summary"]["keypoints_moved"] == 1 and log["summary"]["added"] == 0
+
+
+def test_bad_server_input_is_one_line(env, tmp_path, monkeypatch):
+    example = env["example"]
+    base = example / "annotations.json"
+    out = tmp_path / "c.json"
+    # unreachable
+    res = _invoke(["annotate", "pull", "--url", f"http://127.0.0.1:{_free_port()}", "--project", "x", "--base",
+                   str(base), "-o", str(out)])
+    assert res.exit_code == 2 and "cannot reach Label Studio" in res.output, res.output
+    # wrong token
+    bad = tmp_path / "token"
+    bad.write_text("not-a-token")
+    res = _invoke(["annotate", "pull", "--url", env["url"], "--project", "x", "--base", str(base), "-o", str(out),
+                   "--token-file", str(bad)])
+    assert res.exit_code == 2 and "token was refused" in res.output, res.output
+    # a project with another labeling config
+    ls = _sdk(env)
+    ls.projects.create(title="other-config", label_config='<View><Image name="image" value="$image"/>'
+                       '<RectangleLabels name="box" toName="image"><Label value="car"/></RectangleLabels></View>')
+    res = _invoke(["annotate", "pull", "--url", env["url"], "--project", "other-config", "--base", str(base),
+                   "-o", str(out)])
+    assert res.exit_code == 2 and "another labeling config" in res.output, res.output
+    # pull never writes over its base
+    res = _invoke(["annotate", "pull", "--url", env["url"], "--project", "x", "--base", str(base), "-o", str(base)])
+    assert res.exit_code == 2 and "refusing to write over" in res.output
+    assert not out.exists()
+
+
+def test_labeling_page_draws_the_prelabels(env, tmp_path):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    example = env["example"]
+    base_path = example / "annotations.json"
+    base = PersonSet.from_coco(base_path)
+    (tmp_path / "r.json").write_text(json.dumps(_results(base)))
+    res = _invoke(["annotate", "tasks", str(base_path), "--images-root", str(example / "images"),
+                   "--results", str(tmp_path / "r.json"), "-n", "1", "-o", str(tmp_path / "t.json")])
+    assert res.exit_code == 0, res.output
+    res = _invoke(["annotate", "push", str(tmp_path / "t.json"), "--url", env["url"], "--project", "browser"])
+    assert res.exit_code == 0, res.output
+    ls = _sdk(env)
+    proj = [p for p in ls.projects.list() if p.title == "browser"][0]
+    task = list(ls.tasks.list(project=proj.id))[0]
+    n_persons = len(base.by_image()[task.data["flypose_image_id"]])
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = str(CHROMIUM)
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1400,1000"):
+        opts.add_argument(arg)
+    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=opts)
+    shot = Path(os.environ.get("FLYPOSE_LS_SCREENSHOT", tmp_path / "labeling.png"))
+    try:
+        driver.set_page_load_timeout(120)
+        driver.get(env["url"] + "/user/login/")
+        driver.find_element("name", "email").send_keys("ann@flypose.local")
+        driver.find_element("name", "password").send_keys(env["password"])
+        driver.find_element("css selector", "button[type=submit], input[type=submit]").click()
+        time.sleep(2)
+        driver.get(f"{env['url']}/projects/{proj.id}/data?task={task.id}")
+        deadline = time.time() + 90
+        regions = 0
+        while time.time() < deadline:
+            drawn = driver.execute_script(
+                "const c = Array.from(document.querySelectorAll('canvas'));"
+                "const imgs = Array.from(document.images).filter(i => i.complete && i.naturalWidth > 0"
+                " && i.src.includes('local-files'));"
+                "return [c.length, imgs.length];")
+            regions = len(driver.find_elements("css selector", "[class*='region-item'], [class*='RegionItem'],"
+                                               " [class*='outliner-item'], [class*='treeNode'], [class*='tree-node']"))
+            if drawn[0] > 0 and drawn[1] > 0 and regions >= n_persons:
+                break
+            time.sleep(1)
+        time.sleep(2)
+        text = driver.find_element("tag name", "body").text
+        assert driver.save_screenshot(str(shot))
+    finally:
+        driver.quit()
+    assert drawn[0] > 0 and drawn[1] > 0, drawn  # the canvas and the served image
+    assert regions >= n_persons, (regions, text[:2000])
+    img = cv2.imread(str(shot))
+    assert img is not None and img.std() > 10 and len(np.unique(img.reshape(-1, 3), axis=0)) > 100
