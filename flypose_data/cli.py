@@ -719,5 +719,96 @@ def annotate_import_cmd(export, base, output, changes, margin):
     _report_corrections(corrected, log, output, changes)
 
 
+@annotate_group.command("serve")
+@click.option("--detector", "detector_path", type=click.Path(path_type=Path), required=True,
+              help="A detector checkpoint folder or .onnx.")
+@click.option("--pose", "pose_path", type=click.Path(path_type=Path), help="A pose checkpoint folder or .onnx.")
+@click.option("--port", default=9090, show_default=True, help="Port on 127.0.0.1.")
+@click.option("--det-threshold", type=float, default=0.3, show_default=True)
+@click.option("--kpt-threshold", type=float, default=0.2, show_default=True)
+@_DOC_ROOT
+def annotate_serve_cmd(detector_path, pose_path, port, det_threshold, kpt_threshold, document_root):
+    """Label Studio's ML backend on 127.0.0.1: pre-labels from the models as a task opens."""
+    from .annotate.backend import Backend, make_server
+    from .annotate.roundtrip import document_root as resolve_root
+    from .predict.models import load_detector, load_pose
+
+    root = resolve_root(document_root)
+    if detector_path.is_dir() or (pose_path and pose_path.is_dir()):
+        from .train import require_train_extra
+
+        require_train_extra()
+    version = "flypose-data " + " + ".join(p.name for p in (detector_path, pose_path) if p)
+    backend = Backend(load_detector(detector_path), load_pose(pose_path) if pose_path else None, root,
+                      model_version=version, det_threshold=det_threshold, kpt_threshold=kpt_threshold)
+    server, _ = make_server(backend, port)
+    click.echo(f"ML backend {version} on http://127.0.0.1:{port} (images from {root}); in Label Studio: "
+               f"Settings > Model > Connect model, URL http://127.0.0.1:{port}. Ctrl-C stops.")
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+
+
+@annotate_group.command("agreement")
+@click.argument("export", type=click.Path(path_type=Path))
+@click.option("--base", type=click.Path(path_type=Path), required=True, help="The set the tasks were made from.")
+@click.option("--sigmas", type=click.Path(path_type=Path), help="Reference sigmas for the agreement (default COCO's).")
+@click.option("--min-pairs", default=5, show_default=True, help="Fewer pairs keep the reference sigma.")
+@click.option("--json", "json_path", type=click.Path(path_type=Path), help="Write the whole report as JSON.")
+@click.option("--sigmas-out", type=click.Path(path_type=Path), help="Write {keypoint: sigma}, for 'eval --sigmas'.")
+def annotate_agreement_cmd(export, base, sigmas, min_pairs, json_path, sigmas_out):
+    """Per-keypoint agreement of tasks annotated twice, and the OKS sigmas it implies."""
+    from .annotate.agreement import agreement, format_agreement
+    from .annotate.labelstudio import read_export
+    from .core import PersonSet
+    from .evaluate import parse_sigmas
+    from .io import check_outputs, write_json
+
+    check_outputs({"--json": json_path, "--sigmas-out": sigmas_out}, {"EXPORT": export, "--base": base,
+                                                                       "--sigmas": sigmas})
+    ref = parse_sigmas(str(sigmas), 17) if sigmas else None
+    report = agreement(read_export(export), PersonSet.from_coco(base), str(export), sigmas=ref, min_pairs=min_pairs)
+    click.echo(format_agreement(report))
+    if json_path:
+        write_json(json_path, report, indent=True)
+    if sigmas_out:
+        write_json(sigmas_out, report["sigmas"], indent=True)
+        click.echo(f"wrote {sigmas_out} (use it with 'flypose-data eval ... --type keypoints --sigmas {sigmas_out}')")
+
+
+@annotate_group.command("cvat-export")
+@click.argument("data", type=click.Path(path_type=Path))
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The CVAT XML to write.")
+def annotate_cvat_export_cmd(data, output):
+    """DATA as 'CVAT for images 1.1' XML (boxes, skeletons grouped with them, visibility flags)."""
+    from .annotate.cvat import write_cvat_xml
+    from .core import PersonSet
+    from .io import check_outputs
+
+    check_outputs({"-o": output}, {"DATA": data})
+    persons = PersonSet.from_coco(data)
+    write_cvat_xml(persons, output)
+    click.echo(f"wrote {output} ({len(persons)} images, {len(persons.annotation_records)} annotations)")
+
+
+@annotate_group.command("cvat-import")
+@click.argument("xml", type=click.Path(path_type=Path))
+@click.option("--base", type=click.Path(path_type=Path), required=True, help="The set the CVAT task was made from.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The corrected COCO set.")
+@click.option("--changes", type=click.Path(path_type=Path), help="The change log (default OUT.changes.json).")
+@click.option("--margin", default=0.1, show_default=True, help="How far (of the box) a keypoint may lie outside its box.")
+def annotate_cvat_import_cmd(xml, base, output, changes, margin):
+    """A 'CVAT for images 1.1' export read back onto its base set, with the change log."""
+    from .annotate.roundtrip import check_correction_outputs, import_cvat, write_corrections
+
+    changes = check_correction_outputs(output, base, changes, xml)
+    corrected, log = import_cvat(xml, base, margin)
+    write_corrections(corrected, log, output, changes)
+    _report_corrections(corrected, log, output, changes)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -2,7 +2,7 @@
 # Install everything the tests need into .venv (created if missing) and run the test suite.
 # This is the README's test command and what .ci/run calls. Extra args go to pytest.
 #
-# Besides the Python packages: FiftyOne's database (scripts/fiftyone-db.sh: fiftyone-db 0.4.5 and
+# Besides the Python packages: Label Studio in its own venv (scripts/label-studio.sh), FiftyOne's database (scripts/fiftyone-db.sh: fiftyone-db 0.4.5 and
 # the OpenSSL 1.1 its mongod needs) and Debian's chromium and chromium-driver (the report page is
 # tested in a real headless browser). Both steps do nothing when already done.
 set -euo pipefail
@@ -18,6 +18,8 @@ export PIP_DISABLE_PIP_VERSION_CHECK=1
 python -m pip install -q torch==2.13.0
 python -m pip install -q -e ".[test]" torch==2.13.0
 bash scripts/fiftyone-db.sh .venv/bin/python
+# Label Studio 1.23.2 in a venv of its own (.label-studio/venv): the annotate tests start a real server
+bash scripts/label-studio.sh install
 if ! [ -x /usr/bin/chromium ] || ! [ -x /usr/bin/chromedriver ]; then
   if [ "$(id -u)" -ne 0 ]; then
     echo "scripts/test.sh: the report test needs Debian's chromium and chromium-driver; run as root, or" \

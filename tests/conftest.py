@@ -87,3 +87,24 @@ def built_sample(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("built") / "sample"
     build(Path(__file__).resolve().parents[1] / "recipes/sample.yaml", out)
     return out
+
+
+@pytest.fixture(scope="session")
+def tiny_models(tmp_path_factory) -> dict[str, Path]:
+    """Random-init tiny RT-DETRv2 and ViTPose checkpoints and their ONNX exports (predict, annotate)."""
+    import torch
+    from click.testing import CliRunner
+
+    from flypose_data.cli import main
+    from flypose_data.train.models import build_detector
+    from flypose_data.train.pose import build_pose_model
+
+    root = tmp_path_factory.mktemp("models")
+    torch.manual_seed(0)
+    build_detector("tiny").save_pretrained(root / "det")
+    build_pose_model("tiny").save_pretrained(root / "pose")
+    runner = CliRunner()
+    for kind, extra in (("det", ["--input-size", "320"]), ("pose", [])):
+        res = runner.invoke(main, ["export", "onnx", str(root / kind), "-o", str(root / f"{kind}.onnx"), *extra])
+        assert res.exit_code == 0, res.output
+    return {"det": root / "det", "pose": root / "pose", "det_onnx": root / "det.onnx", "pose_onnx": root / "pose.onnx"}

@@ -28,7 +28,7 @@ from flypose_data.core.keypoints import KEYPOINT_NAMES
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 
-pytest.importorskip("label_studio_sdk")
+import label_studio_sdk  # noqa: F401  (a test dependency: a missing one fails, never skips)
 
 
 def _free_port() -> int:
@@ -359,3 +359,47 @@ def test_labeling_page_draws_the_prelabels(env, tmp_path):
     assert regions >= n_persons, (regions, text[:2000])
     img = cv2.imread(str(shot))
     assert img is not None and img.std() > 10 and len(np.unique(img.reshape(-1, 3), axis=0)) > 100
+
+
+def test_label_studio_asks_the_ml_backend_for_prelabels(env, tiny_models, tmp_path):
+    """`annotate serve` connected to a project as Label Studio's UI connects a model; the data
+    manager's 'Retrieve predictions' action makes the server call /predict and store the answer."""
+    example = env["example"]
+    res = _invoke(["annotate", "tasks", str(example / "annotations.json"), "--images-root", str(example / "images"),
+                   "-n", "2", "-o", str(tmp_path / "t.json")])
+    assert res.exit_code == 0, res.output
+    for t in json.loads((tmp_path / "t.json").read_text()):
+        t.pop("annotations")
+    (tmp_path / "t.json").write_text(json.dumps(json.loads((tmp_path / "t.json").read_text())))
+    port = _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "flypose_data.cli", "annotate", "serve", "--detector",
+                             str(tiny_models["det_onnx"]), "--pose", str(tiny_models["pose_onnx"]), "--port", str(port),
+                             "--det-threshold", "0", "--document-root", str(env["root"])],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        import httpx
+        deadline = time.time() + 60
+        while time.time() < deadline:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/health", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.5)
+        ls = _sdk(env)
+        proj = ls.projects.create(title="ml-backend", label_config=__import__(
+            "flypose_data.annotate.labelstudio", fromlist=["label_config"]).label_config())
+        ls.import_storage.local.create(project=proj.id, path=str(example), use_blob_urls=True)
+        ls.projects.import_tasks(proj.id, request=json.loads((tmp_path / "t.json").read_text()))
+        backend = ls.ml.create(project=proj.id, url=f"http://127.0.0.1:{port}", title="flypose")
+        assert backend.state in ("CO", "CONNECTED", None) or str(backend.state).endswith("CO"), backend.state
+        ls.actions.create(id="retrieve_tasks_predictions", project=proj.id, selected_items={"all": True, "excluded": []})
+        tasks = list(ls.tasks.list(project=proj.id))
+        preds = [ls.predictions.list(task=t.id) for t in tasks]
+    finally:
+        proc.terminate()
+        out = proc.communicate(timeout=30)[0]
+    assert all(len(p) == 1 for p in preds), (preds, out)
+    result = preds[0][0].result
+    assert preds[0][0].model_version.startswith("flypose-data det.onnx + pose.onnx")
+    boxes = {r["id"] for r in result if r["from_name"] == "box"}
+    assert boxes and all(r["parentID"] in boxes for r in result if r["from_name"] == "kp")

@@ -20,17 +20,9 @@ from flypose_data.train.pose import build_pose_model, crop_matrix, decode_heatma
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def models(tmp_path_factory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("models")
-    torch.manual_seed(0)
-    build_detector("tiny").save_pretrained(root / "det")
-    build_pose_model("tiny").save_pretrained(root / "pose")
-    runner = CliRunner()
-    for kind, extra in (("det", ["--input-size", "320"]), ("pose", [])):
-        res = runner.invoke(main, ["export", "onnx", str(root / kind), "-o", str(root / f"{kind}.onnx"), *extra])
-        assert res.exit_code == 0, res.output
-    return {"det": root / "det", "pose": root / "pose", "det_onnx": root / "det.onnx", "pose_onnx": root / "pose.onnx"}
+@pytest.fixture
+def models(tiny_models) -> dict[str, Path]:
+    return tiny_models
 
 
 @pytest.fixture

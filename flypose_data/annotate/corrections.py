@@ -83,7 +83,7 @@ def apply_corrections(base: PersonSet, outcomes: Sequence[TaskOutcome],
             tasks["with_several_annotations"] += 1
         if o.annotation is None:
             continue
-        prov = provenance(o.task_id, o.annotation, annotators)
+        prov = provenance(o.task_id, o.annotation, annotators, o.tool)
         out.annotator_of_image[o.image_id] = prov["annotator"]
         out.task_of_image[o.image_id] = o.task_id
         new: list[dict] = []

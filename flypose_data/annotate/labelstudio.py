@@ -123,6 +123,25 @@ def person_regions(rid: str, bbox: Sequence[float], iscrowd: int, keypoints: np.
     return out
 
 
+def prediction(results: Sequence[Mapping[str, Any]], width: float, height: float, model_version: str,
+               kpt_threshold: float = 0.2) -> dict[str, Any]:
+    """One image's COCO results as a Label Studio prediction: regions `p0`, `p1`, ... by falling
+    score, each with its score; points above `kpt_threshold` pre-labelled `visible` (a model does
+    not tell occluded points), the rest left out. The prediction's score is the mean box score."""
+    regions, scores = [], []
+    for i, r in enumerate(sorted(results, key=lambda r: -float(r.get("score", 0)))):
+        kp = conf = None
+        if r.get("keypoints") is not None:
+            kp = np.asarray(r["keypoints"], np.float64).reshape(NUM_KEYPOINTS, 3).copy()
+            conf = kp[:, 2].copy()
+            kp[:, 2] = np.where(conf > kpt_threshold, 2, 0)
+        s = float(r.get("score", 1.0))
+        regions += person_regions(f"p{i}", r["bbox"], 0, kp, width, height, box_score=s, keypoint_scores=conf)
+        scores.append(s)
+    return {"model_version": model_version, "result": regions,
+            "score": round(float(np.mean(scores)), 6) if scores else 0.0}
+
+
 def image_url(path: str | os.PathLike, document_root: str | os.PathLike) -> str:
     """The URL Label Studio serves a local file under: `/data/local-files/?d=<path under the root>`."""
     root = Path(document_root).resolve()
@@ -163,19 +182,7 @@ def make_tasks(persons: PersonSet, urls: Sequence[str], *, results: Sequence[Map
                                          "flypose_base_images_sha256": fingerprint,
                                          "flypose_priority": round(float(score), 6), "flypose_reason": reason}}
         if results is not None:
-            regions, scores = [], []
-            for i, r in enumerate(sorted(by_result.get(int(im["id"]), []), key=lambda r: -float(r.get("score", 0)))):
-                kp = np.asarray(r["keypoints"], np.float64).reshape(NUM_KEYPOINTS, 3) if "keypoints" in r else None
-                conf = None
-                if kp is not None:
-                    conf = kp[:, 2].copy()
-                    kp = kp.copy()
-                    kp[:, 2] = np.where(conf > kpt_threshold, 2, 0)
-                s = float(r.get("score", 1.0))
-                regions += person_regions(f"p{i}", r["bbox"], 0, kp, w, h, box_score=s, keypoint_scores=conf)
-                scores.append(s)
-            task["predictions"] = [{"model_version": model_version, "result": regions,
-                                    "score": round(float(np.mean(scores)), 6) if scores else 0.0}]
+            task["predictions"] = [prediction(by_result.get(int(im["id"]), []), w, h, model_version, kpt_threshold)]
         else:
             rows = by_image.get(int(im["id"]), np.zeros(0, np.int64))
             regions = []
@@ -212,6 +219,7 @@ class TaskOutcome:
     persons: list[RegionPerson] = field(default_factory=list)
     annotation: dict[str, Any] | None = None
     annotations_total: int = 0
+    tool: str = "label-studio"
 
 
 def read_export(path: str | os.PathLike) -> list[dict[str, Any]]:
@@ -378,8 +386,9 @@ def task_outcomes(tasks: Iterable[Mapping[str, Any]], base: PersonSet, source: s
     return out
 
 
-def provenance(task_id: Any, ann: Mapping[str, Any], annotators: Callable[[Any], str]) -> dict[str, Any]:
-    """Who made an annotation and when, as Label Studio records it."""
-    return {"tool": "label-studio", "task_id": task_id, "annotation_id": ann.get("id"),
+def provenance(task_id: Any, ann: Mapping[str, Any], annotators: Callable[[Any], str],
+               tool: str = "label-studio") -> dict[str, Any]:
+    """Who made an annotation and when, as the tool records it (None where it does not)."""
+    return {"tool": tool, "task_id": task_id, "annotation_id": ann.get("id"),
             "annotator": annotators(ann.get("completed_by")), "created_at": ann.get("created_at"),
             "updated_at": ann.get("updated_at"), "lead_time_s": ann.get("lead_time")}

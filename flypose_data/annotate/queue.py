@@ -3,8 +3,8 @@
 Each rule gives every image a score (higher: worse) and a reason a person reads; tasks are
 sorted by score (ties keep the set's order) and carry both in their data, so Label Studio's data
 manager sorts by `flypose_priority` and shows `flypose_reason`.
-- `findings`: `validate --json` findings: 10 per error, 1 per warning (a suspect left/right
-  swap, keypoints outside the box, ...).
+- `findings`: `validate --json` findings: 10 per error, 5 per warning a person corrects in the
+  tool (a suspect left/right swap, keypoints outside the box), 1 per other warning (a tiny box).
 - `errors`: `evaluate.match` of the results against the set's own ground truth: 1 per missed
   person and per false positive.
 - `uncertainty`: the least certain person of the image: 1 - its box score, the share of its
@@ -28,6 +28,7 @@ from ..errors import FlyposeError, shown
 from ..io import read_json
 
 RULES = ("findings", "errors", "uncertainty", "order")
+CORRECTABLE = ("kpt.lr_swap_suspect", "kpt.outside_box")
 
 
 def read_findings(path: str | Path, persons: PersonSet) -> list[dict[str, Any]]:
@@ -82,7 +83,7 @@ def _findings_scores(findings: Sequence[Mapping[str, Any]]) -> dict[int, tuple[f
         if img is None:
             continue
         per[img][f.get("code", "?")] += 1
-        score[img] += 10 if f.get("severity") == "error" else 1
+        score[img] += 10 if f.get("severity") == "error" else 5 if f.get("code") in CORRECTABLE else 1
     return {img: (float(score[img]), "validate: " + ", ".join(f"{c}" + (f" x{n}" if n > 1 else "")
                                                                for c, n in sorted(c.items())))
             for img, c in per.items()}
@@ -94,7 +95,7 @@ def _error_scores(persons: PersonSet, results: list[dict], iou_type: str) -> dic
     if not (persons.iscrowd == 0).any():
         raise FlyposeError(f"{persons.source}: --priority errors compares results with the set's own persons, and it "
                            "has none; use --priority uncertainty")
-    m = match(persons, results, iou_type)
+    m = match(persons.to_coco(), results, iou_type)
     missed: Counter = Counter()
     false: Counter = Counter()
     image_of = dict(zip(persons.annotation_ids.tolist(), persons.image_ids_of_annotations.tolist()))

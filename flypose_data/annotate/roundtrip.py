@@ -18,7 +18,7 @@ from ..core.built_set import load_with_images
 from ..errors import FlyposeError
 from ..io import check_outputs, read_json, write_json
 from .corrections import Corrected, apply_corrections, change_log
-from .labelstudio import image_url, images_fingerprint, make_tasks, task_outcomes
+from .labelstudio import TaskOutcome, image_url, images_fingerprint, make_tasks, task_outcomes
 from .queue import check_results, priorities, queue_order, read_findings
 
 DOCUMENT_ROOT_ENV = "LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT"
@@ -116,9 +116,22 @@ def make_review_tasks(data: str | Path, *, images_root: str | Path | None = None
 
 def import_corrections(tasks: Sequence[dict], base: str | Path | PersonSet, source: str, *,
                        annotators: Callable[[Any], str] | None = None, margin: float = 0.1) -> tuple[Corrected, dict]:
-    """The corrected set and its change log (every check runs before anything is written)."""
+    """The corrected set and its change log from a Label Studio export (every check runs before
+    anything is written)."""
     persons = PersonSet.from_coco(base)
-    outcomes = task_outcomes(tasks, persons, source, margin=margin)
+    return corrections_of(task_outcomes(tasks, persons, source, margin=margin), persons, source, annotators)
+
+
+def import_cvat(xml: str | Path, base: str | Path | PersonSet, margin: float = 0.1) -> tuple[Corrected, dict]:
+    """The same from a CVAT for images 1.1 file."""
+    from .cvat import read_cvat_xml
+
+    persons = PersonSet.from_coco(base)
+    return corrections_of(read_cvat_xml(xml, persons, margin), persons, str(xml))
+
+
+def corrections_of(outcomes: Sequence[TaskOutcome], persons: PersonSet, source: str,
+                   annotators: Callable[[Any], str] | None = None) -> tuple[Corrected, dict]:
     corrected = apply_corrections(persons, outcomes, **({"annotators": annotators} if annotators else {}))
     corrected.persons.source = str(source)
     return corrected, change_log(persons, corrected, export=str(source), base_fingerprint=images_fingerprint(persons))
