@@ -130,8 +130,10 @@ def decoder_output() -> Iterator[list[str]]:
     import cv2
 
     out: list[str] = []
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    # cv2.getLogLevel/setLogLevel exist in every 4.x wheel (cv2.utils.logging only in some); 0 is
+    # LOG_LEVEL_SILENT
+    level = cv2.getLogLevel()
+    cv2.setLogLevel(0)
     sys.stderr.flush()
     saved = os.dup(2)
     try:
@@ -145,7 +147,7 @@ def decoder_output() -> Iterator[list[str]]:
                 out.append(tmp.read().decode("utf-8", "replace"))
     finally:
         os.close(saved)
-        cv2.utils.logging.setLogLevel(level)
+        cv2.setLogLevel(level)
 
 
 def fill_dont_care(img: np.ndarray, boxes: list[list[float]]) -> np.ndarray:
