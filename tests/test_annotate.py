@@ -477,3 +477,15 @@ def test_ml_backend_speaks_label_studios_protocol(tiny_models, example, run, tmp
         server.shutdown()
         server.server_close()
     assert server.server_address[0] == "127.0.0.1"
+
+
+def test_tasks_from_the_models_rank_by_flip_test_spread(tiny_models, run, example, tmp_path):
+    tasks = _tasks(run, example, tmp_path, "--detector", tiny_models["det_onnx"], "--pose", tiny_models["pose"],
+                   "--det-threshold", "0", "--priority", "uncertainty")
+    assert len(tasks) == 6
+    reasons = [t["data"]["flypose_reason"] for t in tasks]
+    assert all("flip-test spread" in r for r in reasons), reasons
+    scores = [t["data"]["flypose_priority"] for t in tasks]
+    assert scores == sorted(scores, reverse=True)
+    pred = tasks[0]["predictions"][0]
+    assert pred["model_version"] == "flypose-data predict det.onnx + pose" and pred["result"]

@@ -166,8 +166,12 @@ def change_log(base: PersonSet, corrected: Corrected, *, export: str = "", base_
         pairs = greedy_iou_pairs([o["bbox"] for o in olds], [n["bbox"] for n in news], 0.5)
         changes = []
         for i, j in pairs:
-            for c in _person_changes(olds[i], news[j]):
-                changes.append({"annotation_id": news[j]["id"], "old_id": olds[i]["id"], **c})
+            if olds[i] is news[j]:  # the base record itself: nothing changed
+                summary["unchanged"] += 1
+                continue
+            found = _person_changes(olds[i], news[j])
+            summary["unchanged"] += not found
+            changes += [{"annotation_id": news[j]["id"], "old_id": olds[i]["id"], **c} for c in found]
         matched_o, matched_n = {i for i, _ in pairs}, {j for _, j in pairs}
         changes += [{"kind": "removed", "old_id": o["id"], "detail": f"box {o['bbox']}"}
                     for i, o in enumerate(olds) if i not in matched_o]
@@ -178,7 +182,6 @@ def change_log(base: PersonSet, corrected: Corrected, *, export: str = "", base_
         for c in changes:
             summary[c["kind"]] += 1
             counts[c["kind"]] += 1
-        summary["unchanged"] += sum(1 for i, j in pairs if not _person_changes(olds[i], news[j]))
         if changes:
             images.append({"image_id": img, "file_name": im["file_name"], "task_id": corrected.task_of_image.get(img),
                            "annotator": who, "changes": changes})

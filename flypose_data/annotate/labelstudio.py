@@ -28,7 +28,7 @@ import numpy as np
 from ..core import PersonSet
 from ..core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS
 from ..errors import FlyposeError, shown
-from ..io import read_json
+from ..io import gc_paused, read_json
 
 BOX, KP, VIS, IMAGE = "box", "kp", "visibility", "image"
 PERSON, DONT_CARE = "person", "dont_care"
@@ -109,17 +109,21 @@ def person_regions(rid: str, bbox: Sequence[float], iscrowd: int, keypoints: np.
     out = [box]
     if keypoints is None or iscrowd:
         return out
-    for j in np.flatnonzero(keypoints[:, 2] > 0).tolist():
-        kx, ky, v = keypoints[j]
-        geometry = {"x": _pct(kx, width), "y": _pct(ky, height), "width": 0.5}
-        kid = f"{rid}_{KEYPOINT_NAMES[j]}"
+    scores = None if keypoint_scores is None else np.asarray(keypoint_scores, np.float64).tolist()
+    sx, sy = 100.0 / float(width), 100.0 / float(height)  # python floats: per-point numpy indexing is slow
+    for j, (kx, ky, v) in enumerate(np.asarray(keypoints, np.float64).tolist()):
+        if v <= 0:
+            continue
+        name = KEYPOINT_NAMES[j]
+        px, py = kx * sx, ky * sy
+        kid = f"{rid}_{name}"
         point = {"id": kid, "parentID": rid, "from_name": KP, "type": "keypointlabels", **base,
-                 "value": {**geometry, "keypointlabels": [KEYPOINT_NAMES[j]]}}
-        if keypoint_scores is not None:
-            point["score"] = float(keypoint_scores[j])
+                 "value": {"x": px, "y": py, "width": 0.5, "keypointlabels": [name]}}
+        if scores is not None:
+            point["score"] = scores[j]
         out.append(point)
         out.append({"id": kid, "from_name": VIS, "type": "choices", **base,
-                     "value": {**geometry, "choices": [CHOICE_OF_V.get(int(v), VISIBLE)]}})
+                    "value": {"x": px, "y": py, "width": 0.5, "choices": [CHOICE_OF_V.get(int(v), VISIBLE)]}})
     return out
 
 
@@ -158,6 +162,7 @@ def image_url(path: str | os.PathLike, document_root: str | os.PathLike) -> str:
     return "/data/local-files/?d=" + rel.as_posix()
 
 
+@gc_paused()
 def make_tasks(persons: PersonSet, urls: Sequence[str], *, results: Sequence[Mapping[str, Any]] | None = None,
                model_version: str = "flypose-data", kpt_threshold: float = 0.2,
                priority: Mapping[int, tuple[float, str]] | None = None) -> list[dict[str, Any]]:
@@ -222,6 +227,7 @@ class TaskOutcome:
     tool: str = "label-studio"
 
 
+@gc_paused()
 def read_export(path: str | os.PathLike) -> list[dict[str, Any]]:
     """A Label Studio JSON export (a list of tasks), checked as far as this reader relies on it."""
     data = read_json(path)
@@ -359,6 +365,7 @@ def outside_box(person: RegionPerson, margin: float) -> list[str]:
     return [KEYPOINT_NAMES[j] for j in np.flatnonzero(off)]
 
 
+@gc_paused()
 def task_outcomes(tasks: Iterable[Mapping[str, Any]], base: PersonSet, source: str,
                   margin: float = 0.1) -> list[TaskOutcome]:
     """Every task checked against `base` (all errors come before anything is written)."""

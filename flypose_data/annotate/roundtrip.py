@@ -16,7 +16,7 @@ from typing import Any, Callable, Sequence
 from ..core import PersonSet
 from ..core.built_set import load_with_images
 from ..errors import FlyposeError
-from ..io import check_outputs, read_json, write_json
+from ..io import check_outputs, gc_paused, read_json, write_json
 from .corrections import Corrected, apply_corrections, change_log
 from .labelstudio import TaskOutcome, image_url, images_fingerprint, make_tasks, task_outcomes
 from .queue import check_results, priorities, queue_order, read_findings
@@ -130,6 +130,7 @@ def import_cvat(xml: str | Path, base: str | Path | PersonSet, margin: float = 0
     return corrections_of(read_cvat_xml(xml, persons, margin), persons, str(xml))
 
 
+@gc_paused()
 def corrections_of(outcomes: Sequence[TaskOutcome], persons: PersonSet, source: str,
                    annotators: Callable[[Any], str] | None = None) -> tuple[Corrected, dict]:
     corrected = apply_corrections(persons, outcomes, **({"annotators": annotators} if annotators else {}))
