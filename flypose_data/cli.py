@@ -668,9 +668,29 @@ def annotate_push_cmd(tasks, url, project_name, document_root, token_file):
     click.echo(f"open {server.url}/projects/{r.project_id}/data")
 
 
-def _report_corrections(corrected, log, output, changes) -> None:
-    from .annotate.corrections import format_change_log
+def _correction_options(base_help: str):
+    """--base, -o, --changes, --margin: every command that reads corrections back."""
+    def wrap(fn):
+        for opt in reversed((
+            click.option("--base", type=click.Path(path_type=Path), required=True, help=base_help),
+            click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The corrected COCO set."),
+            click.option("--changes", type=click.Path(path_type=Path), help="The change log (default OUT.changes.json)."),
+            click.option("--margin", default=0.1, show_default=True,
+                         help="How far (of the box) a keypoint may lie outside its box."))):
+            fn = opt(fn)
+        return fn
+    return wrap
 
+
+def _read_back(read, base: Path, output: Path, changes: Path | None, source: Path | None = None,
+               keep_export: Path | None = None) -> None:
+    """Refuse outputs over inputs first, then read, write the change log and the set, and say what changed."""
+    from .annotate.corrections import format_change_log
+    from .annotate.roundtrip import check_correction_outputs, write_corrections
+
+    changes = check_correction_outputs(output, base, changes, source, keep_export)
+    corrected, log = read()
+    write_corrections(corrected, log, output, changes)
     click.echo(format_change_log(log))
     click.echo(f"wrote {output} ({len(corrected.persons)} images, {len(corrected.persons.annotation_records)} "
                f"annotations) and the change log {changes}")
@@ -679,44 +699,37 @@ def _report_corrections(corrected, log, output, changes) -> None:
 @annotate_group.command("pull")
 @_URL
 @click.option("--project", "project_name", required=True, help="The project's title.")
-@click.option("--base", type=click.Path(path_type=Path), required=True, help="The set the tasks were made from.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The corrected COCO set.")
-@click.option("--changes", type=click.Path(path_type=Path), help="The change log (default OUT.changes.json).")
+@_correction_options("The set the tasks were made from.")
 @click.option("--export", "export_copy", type=click.Path(path_type=Path), help="Also keep the raw export here.")
-@click.option("--margin", default=0.1, show_default=True, help="How far (of the box) a keypoint may lie outside its box.")
 @_TOKEN_FILE
-def annotate_pull_cmd(url, project_name, base, output, changes, export_copy, margin, token_file):
+def annotate_pull_cmd(url, project_name, base, output, changes, margin, export_copy, token_file):
     """Export the project and write the corrected set and its change log."""
     from .annotate.client import connect, export_tasks, read_token
-    from .annotate.roundtrip import check_correction_outputs, import_corrections, write_corrections
+    from .annotate.roundtrip import import_corrections
     from .io import write_json
 
-    changes = check_correction_outputs(output, base, changes, export_copy)
-    server = connect(url, read_token(token_file))
-    tasks, annotators = export_tasks(server, project_name)
-    corrected, log = import_corrections(tasks, base, f"{server.url} project {project_name!r}", annotators=annotators,
-                                        margin=margin)
-    if export_copy:
-        write_json(export_copy, tasks, indent=True)
-    write_corrections(corrected, log, output, changes)
-    _report_corrections(corrected, log, output, changes)
+    def read():
+        server = connect(url, read_token(token_file))
+        tasks, annotators = export_tasks(server, project_name)
+        got = import_corrections(tasks, base, f"{server.url} project {project_name!r}", annotators=annotators,
+                                 margin=margin)
+        if export_copy:
+            write_json(export_copy, tasks, indent=True)
+        return got
+
+    _read_back(read, base, output, changes, keep_export=export_copy)
 
 
 @annotate_group.command("import")
 @click.argument("export", type=click.Path(path_type=Path))
-@click.option("--base", type=click.Path(path_type=Path), required=True, help="The set the tasks were made from.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The corrected COCO set.")
-@click.option("--changes", type=click.Path(path_type=Path), help="The change log (default OUT.changes.json).")
-@click.option("--margin", default=0.1, show_default=True, help="How far (of the box) a keypoint may lie outside its box.")
+@_correction_options("The set the tasks were made from.")
 def annotate_import_cmd(export, base, output, changes, margin):
     """A Label Studio JSON export saved from the UI, read back as 'pull' does."""
     from .annotate.labelstudio import read_export
-    from .annotate.roundtrip import check_correction_outputs, import_corrections, write_corrections
+    from .annotate.roundtrip import import_corrections
 
-    changes = check_correction_outputs(output, base, changes, export)
-    corrected, log = import_corrections(read_export(export), base, str(export), margin=margin)
-    write_corrections(corrected, log, output, changes)
-    _report_corrections(corrected, log, output, changes)
+    _read_back(lambda: import_corrections(read_export(export), base, str(export), margin=margin),
+               base, output, changes, export)
 
 
 @annotate_group.command("serve")
@@ -796,18 +809,12 @@ def annotate_cvat_export_cmd(data, output):
 
 @annotate_group.command("cvat-import")
 @click.argument("xml", type=click.Path(path_type=Path))
-@click.option("--base", type=click.Path(path_type=Path), required=True, help="The set the CVAT task was made from.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="The corrected COCO set.")
-@click.option("--changes", type=click.Path(path_type=Path), help="The change log (default OUT.changes.json).")
-@click.option("--margin", default=0.1, show_default=True, help="How far (of the box) a keypoint may lie outside its box.")
+@_correction_options("The set the CVAT task was made from.")
 def annotate_cvat_import_cmd(xml, base, output, changes, margin):
     """A 'CVAT for images 1.1' export read back onto its base set, with the change log."""
-    from .annotate.roundtrip import check_correction_outputs, import_cvat, write_corrections
+    from .annotate.roundtrip import import_cvat
 
-    changes = check_correction_outputs(output, base, changes, xml)
-    corrected, log = import_cvat(xml, base, margin)
-    write_corrections(corrected, log, output, changes)
-    _report_corrections(corrected, log, output, changes)
+    _read_back(lambda: import_cvat(xml, base, margin), base, output, changes, xml)
 
 
 if __name__ == "__main__":  # pragma: no cover

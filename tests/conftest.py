@@ -108,3 +108,19 @@ def tiny_models(tmp_path_factory) -> dict[str, Path]:
         res = runner.invoke(main, ["export", "onnx", str(root / kind), "-o", str(root / f"{kind}.onnx"), *extra])
         assert res.exit_code == 0, res.output
     return {"det": root / "det", "pose": root / "pose", "det_onnx": root / "det.onnx", "pose_onnx": root / "pose.onnx"}
+
+
+def headless_chromium(tmp_path: Path, width: int, height: int, logs: bool = False):
+    """Debian's chromium through Debian's chromium-driver (nothing downloaded), headless, offline."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = "/usr/bin/chromium"
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                f"--user-data-dir={tmp_path / 'profile'}", f"--window-size={width},{height}"):
+        opts.add_argument(arg)
+    if logs:
+        opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
+    return webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=opts)

@@ -196,8 +196,8 @@ def test_corrected_set_validates_and_releases_and_release_diff_agrees(run, examp
     assert res.exit_code == 0, res.output
     res = run("validate", tmp_path / "c.json")
     assert res.exit_code == 0, res.output
-    for annotations, meta in ((example / "annotations.json", "meta"), (tmp_path / "c.json", "meta-1.0.1")):
-        res = run("release", "build", example / meta / "release.yaml", "--annotations", annotations, "--images",
+    for coco, meta in ((example / "annotations.json", "meta"), (tmp_path / "c.json", "meta-1.0.1")):
+        res = run("release", "build", example / meta / "release.yaml", "--annotations", coco, "--images",
                   example / "images", "-o", tmp_path / "dist")
         assert res.exit_code == 0, res.output
     res = run("release", "diff", tmp_path / "dist/FlyPose-104-example-v1.0.0", tmp_path / "dist/FlyPose-104-example-v1.0.1",

@@ -25,8 +25,9 @@ from flypose_data.cli import main
 from flypose_data.core import PersonSet
 from flypose_data.core.keypoints import KEYPOINT_NAMES
 
+from .conftest import headless_chromium
+
 REPO = Path(__file__).resolve().parents[1]
-CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 
 import label_studio_sdk  # noqa: F401  (a test dependency: a missing one fails, never skips)
 
@@ -86,22 +87,23 @@ def _results(base: PersonSet) -> list[dict]:
     return out
 
 
-def _px(region, w, h):
-    v = region["value"]
-    return [v["x"] * w / 100, v["y"] * h / 100] + ([v["width"] * w / 100, v["height"] * h / 100]
-                                                    if "height" in v else [])
+def _push_predictions(env, tmp_path, project: str, *extra: str):
+    """Tasks with model-like predictions for the example, pushed into `project`: (base, push's result)."""
+    example = env["example"]
+    base = PersonSet.from_coco(example / "annotations.json")
+    (tmp_path / "r.json").write_text(json.dumps(_results(base)))
+    res = _invoke(["annotate", "tasks", str(example / "annotations.json"), "--images-root", str(example / "images"),
+                   "--results", str(tmp_path / "r.json"), *extra, "-o", str(tmp_path / "tasks.json")])
+    assert res.exit_code == 0, res.output
+    res = _invoke(["annotate", "push", str(tmp_path / "tasks.json"), "--url", env["url"], "--project", project])
+    assert res.exit_code == 0, res.output
+    return base, res
 
 
 def test_round_trip_through_a_live_server(env, tmp_path):
     example = env["example"]
     base_path = example / "annotations.json"
-    base = PersonSet.from_coco(base_path)
-    (tmp_path / "r.json").write_text(json.dumps(_results(base)))
-    res = _invoke(["annotate", "tasks", str(base_path), "--images-root", str(example / "images"),
-                   "--results", str(tmp_path / "r.json"), "--priority", "uncertainty", "-o", str(tmp_path / "tasks.json")])
-    assert res.exit_code == 0, res.output
-    res = _invoke(["annotate", "push", str(tmp_path / "tasks.json"), "--url", env["url"], "--project", "round-trip"])
-    assert res.exit_code == 0, res.output
+    base, res = _push_predictions(env, tmp_path, "round-trip", "--priority", "uncertainty")
     assert "imported 6 task(s)" in res.output
     res = _invoke(["annotate", "push", str(tmp_path / "tasks.json"), "--url", env["url"], "--project", "round-trip"])
     assert res.exit_code == 0 and "imported 0 task(s), 6 already there" in res.output, res.output
@@ -304,30 +306,13 @@ def test_bad_server_input_is_one_line(env, tmp_path, monkeypatch):
 
 
 def test_labeling_page_draws_the_prelabels(env, tmp_path):
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
-    example = env["example"]
-    base_path = example / "annotations.json"
-    base = PersonSet.from_coco(base_path)
-    (tmp_path / "r.json").write_text(json.dumps(_results(base)))
-    res = _invoke(["annotate", "tasks", str(base_path), "--images-root", str(example / "images"),
-                   "--results", str(tmp_path / "r.json"), "-n", "1", "-o", str(tmp_path / "t.json")])
-    assert res.exit_code == 0, res.output
-    res = _invoke(["annotate", "push", str(tmp_path / "t.json"), "--url", env["url"], "--project", "browser"])
-    assert res.exit_code == 0, res.output
+    base, _ = _push_predictions(env, tmp_path, "browser", "-n", "1")
     ls = _sdk(env)
     proj = [p for p in ls.projects.list() if p.title == "browser"][0]
     task = list(ls.tasks.list(project=proj.id))[0]
     n_persons = len(base.by_image()[task.data["flypose_image_id"]])
 
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = str(CHROMIUM)
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1400,1000"):
-        opts.add_argument(arg)
-    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=opts)
+    driver = headless_chromium(tmp_path, 1400, 1000)
     shot = Path(os.environ.get("FLYPOSE_LS_SCREENSHOT", tmp_path / "labeling.png"))
     try:
         driver.set_page_load_timeout(120)

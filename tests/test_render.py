@@ -21,9 +21,9 @@ from flypose_data.report import build_report, write_report
 from flypose_data.synthetic import detections
 from flypose_data.validate import validate_file
 
+from .conftest import headless_chromium
+
 REPO = Path(__file__).resolve().parents[1]
-# Debian's chromium and chromium-driver (scripts/test.sh installs them; nothing is downloaded)
-CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 
 
 @pytest.fixture(scope="module")
@@ -128,9 +128,6 @@ def test_report_is_self_contained_and_deterministic(sample, tmp_path):
 
 
 def test_report_in_a_real_browser(sample, tmp_path):
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
     gt = json.loads((sample / "test-pose.json").read_text())
     results = detections(gt, seed=1, keypoints=True)
     (tmp_path / "r.json").write_text(json.dumps(results))
@@ -145,14 +142,7 @@ def test_report_in_a_real_browser(sample, tmp_path):
     page = tmp_path / "page" / "report.html"
     shutil.copy(page, tmp_path / "alone.html")  # nothing beside it is needed
 
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = str(CHROMIUM)
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1300,1800"):
-        opts.add_argument(arg)
-    opts.set_capability("goog:loggingPrefs", {"browser": "ALL", "performance": "ALL"})
-    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=opts)
+    driver = headless_chromium(tmp_path, 1300, 1800, logs=True)
     try:
         driver.get("about:blank")
         driver.get_log("performance")  # the browser's own start-up pages are not the report's

@@ -144,10 +144,10 @@ def changes_path(output: str | Path) -> Path:
 
 
 def check_correction_outputs(output: str | Path, base: str | Path, changes: str | Path | None = None,
-                             export: str | Path | None = None) -> Path:
+                             export: str | Path | None = None, keep_export: str | Path | None = None) -> Path:
     """The change log's path; refuses an output over the base (or the export) before any work."""
     changes = Path(changes) if changes else changes_path(output)
-    check_outputs({"-o": output, "--changes": changes}, {"--base": base, "EXPORT": export})
+    check_outputs({"-o": output, "--changes": changes, "--export": keep_export}, {"--base": base, "EXPORT": export})
     return changes
 
 
