@@ -84,7 +84,7 @@ def live(n: int, persons: int, work: Path) -> None:
         server = connect(info["url"], Path(info["token_file"]).read_text())
         timed(f"push {n} tasks (pre-filled, {persons} persons)", n, lambda: push(server, tasks, "bench", root))
         exp, annotators = timed(f"pull: export {n} tasks", n, lambda: export_tasks(server, "bench"))
-        timed("pull: read back onto the base", n,
+        timed("pull: read back (pre-filled, none saved)", n,
               lambda: import_corrections(exp, base, "live", annotators=annotators))
     finally:
         subprocess.run(["bash", str(REPO / "scripts/label-studio.sh"), "stop", "--data", str(work / "ls")], timeout=60)
