@@ -196,11 +196,29 @@ def export_mmpose_config(train: str | Path, out: str | Path, val: str | Path | N
     return path
 
 
+def rtdetr_dataset_doc(folders: dict[str, Path], files: dict[str, Path]) -> dict[str, Any]:
+    """The yaml as the repository's own configs/dataset/coco_detection.yml is written, key for key
+    and in its order: `type: DataLoader` on each loader (its `create()` needs it) and
+    `transforms: {type: Compose, ops: ~}` in each dataset (configs/rtdetrv2/include/dataloader.yml
+    merges its ops into it, and its YAML merge replaces what it does not find as a dict)."""
+    def loader(role: str, shuffle: bool) -> dict[str, Any]:
+        return {"type": "DataLoader",
+                "dataset": {"type": "CocoDetection", "img_folder": str(folders[role]), "ann_file": str(files[role]),
+                            "return_masks": False, "transforms": {"type": "Compose", "ops": None}},
+                "shuffle": shuffle, "num_workers": 4, "drop_last": shuffle,
+                "collate_fn": {"type": "BatchImageCollateFunction"}}
+
+    return {"task": "detection", "evaluator": {"type": "CocoEvaluator", "iou_types": ["bbox"]},
+            "num_classes": 1, "remap_mscoco_category": True,
+            "train_dataloader": loader("train", True), "val_dataloader": loader("val", False)}
+
+
 def export_rtdetr_config(train: str | Path, out: str | Path, val: str | Path | None = None) -> Path:
     """The official RT-DETRv2 repository's dataset yaml (configs/dataset/coco_detection.yml shape)
     over built sets: one image folder (the build's --link/--copy tree, or a link tree made here),
     the set files as `ann_file`, `num_classes: 1` and `remap_mscoco_category: True` (its COCO-80
-    table maps person id 1 to label 0, and label 0 back to id 1 in its results)."""
+    table maps person id 1 to label 0, and label 0 back to id 1 in its results). Without `val`
+    the val loader reads the train set (the repository's configs need one), and the header says so."""
     out = Path(out)
     sets = {"train": BuiltSet.open(train)}
     if val is not None:
@@ -210,20 +228,14 @@ def export_rtdetr_config(train: str | Path, out: str | Path, val: str | Path | N
         cats = bs.load().header.get("categories") or []
         if [c.get("id") for c in cats if c.get("name") == "person"] != [1]:
             raise FlyposeError(f"{bs.file}: the person category must have id 1 for remap_mscoco_category")
-
-    def loader(role: str, shuffle: bool) -> dict[str, Any]:
-        return {"dataset": {"type": "CocoDetection", "img_folder": str(folders[role]),
-                            "ann_file": str(sets[role].file.resolve()), "return_masks": False},
-                "shuffle": shuffle, "num_workers": 4, "drop_last": shuffle,
-                "collate_fn": {"type": "BatchImageCollateFunction"}}
-
-    doc: dict[str, Any] = {"task": "detection", "evaluator": {"type": "CocoEvaluator", "iou_types": ["bbox"]},
-                           "num_classes": 1, "remap_mscoco_category": True,
-                           "train_dataloader": loader("train", True)}
-    if "val" in sets:
-        doc["val_dataloader"] = loader("val", False)
+    files = {role: bs.file.resolve() for role, bs in sets.items()}
+    if "val" not in sets:
+        folders["val"], files["val"] = folders["train"], files["train"]
+    doc = rtdetr_dataset_doc(folders, files)
     path = out / "flypose_dataset.yml"
-    header = ("# For lyuwenyu/RT-DETR rtdetrv2_pytorch: include this file instead of configs/dataset/coco_detection.yml.\n"
-              "# Its loader turns iscrowd (don't-care) regions into background; see flypose-data's README.\n")
+    header = ("# For lyuwenyu/RT-DETR rtdetrv2_pytorch: in configs/rtdetrv2/rtdetrv2_r18vd_120e_coco.yml (or any\n"
+              "# rtdetrv2 config) put this file's path in __include__ where '../dataset/coco_detection.yml' is.\n"
+              "# Its loader turns iscrowd (don't-care) regions into background; see flypose-data's README.\n"
+              + ("" if val is not None else "# No --val was given: val_dataloader reads the train set.\n"))
     atomic_write_bytes(path, header.encode() + _yaml(doc))
     return path

@@ -286,3 +286,51 @@ def test_the_paper_stages_are_configs_that_chain():
             ("HIT-UAV-Person test (infrared)", True), ("FlyPose-104", True)]
     sample = DetectorConfig.load(REPO / "recipes/train/sample-detector.yaml")
     assert sample.model_size == "tiny" and sample.build == (REPO / "build/sample").resolve()
+
+
+# configs/dataset/coco_detection.yml of lyuwenyu/RT-DETR (rtdetrv2_pytorch), as read there: its keys
+# in order, each loader's and dataset's; leaves are the value types it has.
+RTDETR_LOADER_KEYS = ["type", "dataset", "shuffle", "num_workers", "drop_last", "collate_fn"]
+RTDETR_DATASET_KEYS = ["type", "img_folder", "ann_file", "return_masks", "transforms"]
+RTDETR_TOP_KEYS = ["task", "evaluator", "num_classes", "remap_mscoco_category", "train_dataloader", "val_dataloader"]
+
+
+def _rtdetr_merge(dct: dict, other: dict) -> dict:
+    """The repository's yaml_utils.merge_dict: a dict merges into a dict, anything else replaces."""
+    for k in other:
+        if k in dct and isinstance(dct[k], dict) and isinstance(other[k], dict):
+            _rtdetr_merge(dct[k], other[k])
+        else:
+            dct[k] = other[k]
+    return dct
+
+
+def test_rtdetr_config_has_the_official_dataset_yaml_layout_and_survives_its_include_merge(sample, tmp_path):
+    res = CliRunner().invoke(main, ["export", "rtdetr-config", str(sample / "train.json"), "-o", str(tmp_path / "rt")])
+    assert res.exit_code == 0, res.output
+    text = (tmp_path / "rt/flypose_dataset.yml").read_text()
+    assert "No --val was given" in text and "__include__" in text
+    doc = yaml.safe_load(text)
+    assert list(doc) == RTDETR_TOP_KEYS
+    assert doc["evaluator"] == {"type": "CocoEvaluator", "iou_types": ["bbox"]} and doc["task"] == "detection"
+    for role, shuffle in (("train_dataloader", True), ("val_dataloader", False)):
+        loader = doc[role]
+        assert list(loader) == RTDETR_LOADER_KEYS and list(loader["dataset"]) == RTDETR_DATASET_KEYS
+        assert loader["type"] == "DataLoader" and loader["dataset"]["type"] == "CocoDetection"
+        assert loader["dataset"]["transforms"] == {"type": "Compose", "ops": None}
+        assert loader["shuffle"] is shuffle and loader["drop_last"] is shuffle
+        assert loader["collate_fn"] == {"type": "BatchImageCollateFunction"}
+    # rtdetrv2_r18vd_120e_coco.yml includes the dataset yaml, runtime, then include/dataloader.yml, which
+    # adds transform ops and collate settings as nested dicts: the types this file gives must survive
+    cfg: dict = {}
+    _rtdetr_merge(cfg, doc)
+    _rtdetr_merge(cfg, {"train_dataloader": {"dataset": {"transforms": {"ops": [{"type": "RandomHorizontalFlip"}],
+                                                                          "policy": {"name": "stop_epoch"}}},
+                                             "collate_fn": {"type": "BatchImageCollateFunction", "scales": [640]},
+                                             "shuffle": True, "total_batch_size": 16},
+                        "val_dataloader": {"dataset": {"transforms": {"ops": [{"type": "Resize"}]}},
+                                           "total_batch_size": 32}})
+    for role in ("train_dataloader", "val_dataloader"):
+        assert cfg[role]["type"] == "DataLoader"          # create() reads the loader's class from it
+        assert cfg[role]["dataset"]["transforms"]["type"] == "Compose" and cfg[role]["dataset"]["transforms"]["ops"]
+        assert Path(cfg[role]["dataset"]["ann_file"]).is_file()
