@@ -490,8 +490,9 @@ def export_onnx_cmd(checkpoint, output, input_size):
 @click.option("--det-threshold", type=float, default=0.7, show_default=True)
 @click.option("--nms", "nms_iou", type=float, default=0.3, show_default=True, help="IoU of the NMS after the detector.")
 @click.option("--kpt-threshold", type=float, default=0.2, show_default=True)
-@click.option("--det-size", type=int, default=1280, show_default=True, help="Input side of a detector checkpoint.")
-@click.option("--padding", type=float, default=1.1, show_default=True, help="Pose crop padding (the released model: 1.1).")
+@click.option("--det-size", type=int, help="Input side of a detector checkpoint (default: the size it was trained at).")
+@click.option("--padding", type=float, help="Pose crop padding (default: the model's own, saved with it; else "
+                                            "1.1, the released model's).")
 @click.option("--flip-test", is_flag=True, help="Average each crop with its mirror (slower).")
 @click.option("--batch", type=int, default=64, show_default=True, help="Most person crops per pose call.")
 @click.option("--max-frames", type=int, help="Stop after N frames (streams run until Ctrl-C otherwise).")
@@ -504,6 +505,12 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
     from .predict.pipeline import is_stream, predict
 
     check_outputs({"-o": output}, {} if is_stream(source) else {"SOURCE": source})
+    if pose_path:
+        from .predict.models import resolve_setting
+
+        warning = resolve_setting(pose_path, "padding", padding, None, "--padding")[1]
+        if warning:
+            click.echo(f"warning: {warning}", err=True)
     detector = load_detector(detector_path, det_size, device) if detector_path else None
     pose = load_pose(pose_path, device, padding=padding, flip_test=flip_test, batch=batch) if pose_path else None
     res = predict(source, detector, pose, images_root=images_root, det_threshold=det_threshold, nms_iou=nms_iou,

@@ -334,3 +334,21 @@ def test_rtdetr_config_has_the_official_dataset_yaml_layout_and_survives_its_inc
         assert cfg[role]["type"] == "DataLoader"          # create() reads the loader's class from it
         assert cfg[role]["dataset"]["transforms"]["type"] == "Compose" and cfg[role]["dataset"]["transforms"]["ops"]
         assert Path(cfg[role]["dataset"]["ann_file"]).is_file()
+
+
+def test_detector_checkpoint_carries_an_rtdetr_image_processor_at_its_training_size(sample, tmp_path):
+    from transformers import AutoImageProcessor, RTDetrImageProcessor
+
+    data = {"name": "d", "build": str(sample), "train": "train", "output": str(tmp_path / "det"),
+            "model": {"size": "tiny"}, "input_size": 320, "epochs": 1, "max_steps": 1, "batch_size": 2,
+            "warmup_steps": 1, "ema": False, "augment": "none"}
+    (tmp_path / "d.yaml").write_text(yaml.safe_dump(data))
+    res = CliRunner().invoke(main, ["train", "detector", str(tmp_path / "d.yaml")])
+    assert res.exit_code == 0, res.output
+    last = tmp_path / "det/checkpoints/last"
+    proc = AutoImageProcessor.from_pretrained(last)
+    assert isinstance(proc, RTDetrImageProcessor) and proc.size == {"height": 320, "width": 320}
+    assert proc.do_normalize is False and proc.do_rescale is True and abs(proc.rescale_factor - 1 / 255) < 1e-12
+    x = proc(images=np.full((240, 320, 3), 255, np.uint8), return_tensors="np")["pixel_values"]
+    assert x.shape == (1, 3, 320, 320) and np.allclose(x, 1.0)  # / 255, no mean/std, as trained here
+    assert json.loads((last / "flypose.json").read_text())["input_size"] == [320, 320]

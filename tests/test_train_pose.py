@@ -238,3 +238,35 @@ def test_pose_is_scored_on_a_detector_checkpoints_boxes(sample, tmp_path):
     assert [s["name"] for s in table["sets"]] == ["pose (GT boxes)", "pose (detected boxes)"]
     preds = json.loads((tmp_path / "run/epoch-000/predictions-test-pose-det-boxes.json").read_text())
     assert preds and all(len(p["keypoints"]) == 51 for p in preds)
+
+
+def test_checkpoints_carry_their_image_processor_and_padding_and_predict_uses_them(sample, tmp_path):
+    """Hugging Face users load a checkpoint's preprocessing as any Hub model's; predict crops with
+    the padding the model was trained with (1.25 here) unless told otherwise, in PyTorch and ONNX."""
+    from transformers import AutoImageProcessor, VitPoseImageProcessor
+
+    res = CliRunner().invoke(main, ["train", "pose", str(_config(tmp_path, sample, eval=[], padding=1.25))])
+    assert res.exit_code == 0, res.output
+    last = tmp_path / "run/checkpoints/last"
+    proc = AutoImageProcessor.from_pretrained(last)
+    assert isinstance(proc, VitPoseImageProcessor) and proc.size == {"height": 256, "width": 192}
+    assert list(proc.image_mean) == [0.485, 0.456, 0.406] and list(proc.image_std) == [0.229, 0.224, 0.225]
+    assert json.loads((last / "flypose.json").read_text())["padding"] == 1.25
+    res = CliRunner().invoke(main, ["export", "onnx", str(last), "-o", str(tmp_path / "pose.onnx")])
+    assert res.exit_code == 0, res.output
+
+    def keypoints(model, *extra):
+        out = tmp_path / f"r{len(list(tmp_path.glob('r*.json')))}.json"
+        r = CliRunner().invoke(main, ["predict", str(sample / "test-pose.json"), "--pose", str(model), "-o", str(out),
+                                      *extra])
+        assert r.exit_code == 0, r.output
+        return np.array([x["keypoints"] for x in json.loads(out.read_text())]), r.output
+
+    own, _ = keypoints(last)
+    same, _ = keypoints(last, "--padding", "1.25")
+    other, said = keypoints(last, "--padding", "1.1")
+    onnx_own, _ = keypoints(tmp_path / "pose.onnx")
+    assert np.array_equal(own, same) and not np.allclose(own, other)
+    assert "warning: --padding 1.1 differs from the 1.25" in said
+    assert np.abs(onnx_own[:, 0::3] - own[:, 0::3]).max() < 1e-2  # the ONNX file says 1.25 too
+

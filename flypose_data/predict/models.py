@@ -15,6 +15,7 @@ Contracts (shared/notes/flypose-public.md; `export onnx` writes the same):
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -154,20 +155,65 @@ def torch_pose(checkpoint: str | Path, device: str = "cpu", **kw: Any) -> PoseMo
     return PoseModel(run, **kw)
 
 
-def load_detector(path: str | Path, input_size: int = 1280, device: str = "cpu"):
+def model_contract(path: str | Path) -> dict[str, Any] | None:
+    """What the model says about its own input (train.contract): `flypose.json` of a checkpoint
+    folder, or the `flypose` metadata of an ONNX file `export onnx` wrote; None for the released
+    models, which carry none."""
+    from ..train.contract import read_contract
+
+    path = Path(path)
+    if path.suffix.lower() == ".onnx" and path.is_file():
+        st = path.stat()
+        return _onnx_contract(str(path.resolve()), st.st_mtime_ns, st.st_size)
+    return read_contract(path)
+
+
+@functools.lru_cache(maxsize=8)
+def _onnx_contract(path: str, mtime_ns: int, size: int) -> dict[str, Any] | None:
+    """(Cached by file and version: reading the metadata means loading the graph.)"""
+    import json
+
+    meta = _session(Path(path)).get_modelmeta().custom_metadata_map
+    return json.loads(meta["flypose"]) if "flypose" in meta else None
+
+
+def resolve_setting(path: str | Path, key: str, given: Any, default: Any, option: str) -> tuple[Any, str | None]:
+    """The value of `key` for the model at `path`: the flag where given (with a warning when it
+    differs from what the model was trained with), else the model's own, else `default`."""
+    contract = model_contract(path) or {}
+    own = contract.get(key)
+    if given is None:
+        return (own if own is not None else default), None
+    if own is not None and own != given:
+        return given, (f"{option} {given} differs from the {own} {path} was trained with; "
+                       f"its keypoints will be off (leave {option} out to use the model's own)")
+    return given, None
+
+
+def load_detector(path: str | Path, input_size: int | None = None, device: str = "cpu"):
+    """An ONNX detector (its input size is the graph's), or a checkpoint run at `input_size`, by
+    default the size it was trained at (1280 for a checkpoint that does not say)."""
     path = Path(path)
     if path.suffix.lower() == ".onnx":
         return OnnxDetector(path)
     _require_checkpoint(path, "rt_detr_v2", "--detector")
+    if input_size is None:
+        size = (model_contract(path) or {}).get("input_size") or [1280, 1280]
+        input_size = int(size[0])
     return TorchDetector(path, input_size, device)
 
 
-def load_pose(path: str | Path, device: str = "cpu", **kw: Any) -> PoseModel:
+def load_pose(path: str | Path, device: str = "cpu", padding: float | None = None, **kw: Any) -> PoseModel:
+    """An ONNX or checkpoint pose model, cropping with `padding`, by default the model's own
+    (train.contract), else the released model's 1.1."""
+    from ..train.contract import RELEASED_POSE_PADDING
+
     path = Path(path)
+    padding = resolve_setting(path, "padding", padding, RELEASED_POSE_PADDING, "--padding")[0]
     if path.suffix.lower() == ".onnx":
-        return onnx_pose(path, **kw)
+        return onnx_pose(path, padding=padding, **kw)
     _require_checkpoint(path, "vitpose", "--pose")
-    return torch_pose(path, device, **kw)
+    return torch_pose(path, device, padding=padding, **kw)
 
 
 def _require_checkpoint(path: Path, kind: str, option: str) -> None:

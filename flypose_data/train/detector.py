@@ -98,6 +98,11 @@ class DetectorTask:
     def has_eval(self) -> bool:
         return bool(self.cfg.eval)
 
+    def inference_contract(self) -> dict:
+        from .contract import detector_contract
+
+        return detector_contract(self.cfg.input_size, self.cfg.resize)
+
     def build_model(self, checkpoint: Path | None):
         from .models import build_detector
         from .nwd import nwd_loss_function

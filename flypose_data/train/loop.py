@@ -101,6 +101,8 @@ class Task(Protocol):
     @property
     def has_eval(self) -> bool: ...              # False: no per-epoch evaluation (no 'eval' sets)
 
+    def inference_contract(self) -> dict[str, Any]: ...  # saved with every checkpoint (train.contract)
+
 
 class EMA:
     """Exponential moving average of the weights, with the official warm-up of its decay:
@@ -243,7 +245,7 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                     log.write(json.dumps({"epoch": epoch + 1, "step": step, "eval": entry["eval"]}) + "\n")
                     log.flush()
                 saved = dict(optimizer=optimizer, scheduler=scheduler, generator=generator, ema=ema, raw=raw,
-                             step=step, epoch=epoch + 1)
+                             step=step, epoch=epoch + 1, contract=task.inference_contract())
                 if score is not None and (best is None or score > best):
                     best = score
                     _save(scored, best_dir, best=best, **saved)
@@ -252,16 +254,21 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
     return TrainResult(output=out, steps=step, epochs=epochs_done, best_score=best, tables=tables, log=log_path)
 
 
-def _save(model, folder: Path, *, optimizer, scheduler, generator, ema, raw, step: int, epoch: int, best) -> None:
-    """A save_pretrained folder (the evaluated weights: the EMA's when on) plus the state to resume,
-    written beside and moved in last, so a kill leaves the previous checkpoint whole."""
+def _save(model, folder: Path, *, optimizer, scheduler, generator, ema, raw, step: int, epoch: int, best,
+          contract: dict[str, Any]) -> None:
+    """A save_pretrained folder (the evaluated weights: the EMA's when on) with its image processor
+    and inference contract (train.contract), plus the state to resume, written beside and moved in
+    last, so a kill leaves the previous checkpoint whole."""
     import shutil
 
     import torch
 
+    from .contract import save_contract
+
     tmp = folder.with_name(f".{folder.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     model.save_pretrained(tmp)
+    save_contract(tmp, contract)
     torch.save({"model": raw.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
                 "step": step, "epoch": epoch, "best": best, "generator": generator.get_state(),
                 "ema": ema.module.state_dict() if ema is not None else None,

@@ -101,8 +101,33 @@ def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int = 1280,
         if max(diffs) > TOLERANCE:
             raise FlyposeError(f"{checkpoint}: the ONNX graph differs from PyTorch by {max(diffs):.2e} (more than "
                                f"{TOLERANCE}); not written")
-        atomic_write_bytes(out, path.read_bytes())
+        atomic_write_bytes(out, _with_contract(path, checkpoint, kind, input_size))
     return {"kind": kind, "max_abs_diff": diffs, "output": str(out)}
+
+
+def _with_contract(path: Path, checkpoint: Path, kind: str, input_size: int) -> bytes:
+    """The ONNX bytes with the model's inference contract (train.contract) as `flypose` metadata, so
+    `predict` runs the file as its checkpoint was trained. The detector graph takes BGR at the
+    exported size, as the released model (its channel flip is inside the graph)."""
+    import json
+
+    import onnx
+
+    from .contract import detector_contract, read_contract
+
+    own = read_contract(checkpoint)
+    if kind == "rt_detr_v2":
+        contract = {**detector_contract((input_size, input_size), "plain"), "channels": "BGR"}
+        if own and own.get("resize") not in (None, "plain"):
+            contract["trained_resize"] = own["resize"]  # said, not hidden: the graph is fed a plain resize
+    elif own is not None:
+        contract = own
+    else:  # a checkpoint saved without one (not by `train`): nothing known to write
+        return path.read_bytes()
+    model = onnx.load(str(path))
+    entry = model.metadata_props.add()
+    entry.key, entry.value = "flypose", json.dumps(contract, sort_keys=True)
+    return model.SerializeToString()
 
 
 def _tied_queries(model, x) -> int:

@@ -440,6 +440,11 @@ class PoseTask:
     def has_eval(self) -> bool:
         return bool(self.cfg.eval)
 
+    def inference_contract(self) -> dict:
+        from .contract import pose_contract
+
+        return pose_contract(self.cfg.padding)
+
     def check_eval_sets(self) -> None:
         """Each evaluation set opened and read once (not every epoch), and its boxes found."""
         self.eval_sets = {e.key: e.open(self.cfg.build) for e in self.cfg.eval}
