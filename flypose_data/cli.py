@@ -493,12 +493,15 @@ def export_onnx_cmd(checkpoint, output, input_size):
 @click.option("--det-size", type=int, help="Input side of a detector checkpoint (default: the size it was trained at).")
 @click.option("--padding", type=float, help="Pose crop padding (default: the model's own, saved with it; else "
                                             "1.1, the released model's).")
+@click.option("--convention", type=click.Choice(["udp", "flypose-reference"]),
+              help="Crop, decode and box post-processing: 'udp' (models trained here, the default) or "
+                   "'flypose-reference' (the authors' inference code, for their released ONNX files).")
 @click.option("--flip-test", is_flag=True, help="Average each crop with its mirror (slower).")
 @click.option("--batch", type=int, default=64, show_default=True, help="Most person crops per pose call.")
 @click.option("--max-frames", type=int, help="Stop after N frames (streams run until Ctrl-C otherwise).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 def predict_cmd(source, detector_path, pose_path, output, render_out, images_root, det_threshold, nms_iou,
-                kpt_threshold, det_size, padding, flip_test, batch, max_frames, device):
+                kpt_threshold, det_size, padding, convention, flip_test, batch, max_frames, device):
     """Detector then pose on SOURCE: an image, a folder, a COCO file or built set, a video, or a stream URL."""
     from .io import check_outputs, write_json
     from .predict.models import load_detector, load_pose
@@ -508,13 +511,16 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
     if pose_path:
         from .predict.models import resolve_setting
 
-        warning = resolve_setting(pose_path, "padding", padding, None, "--padding")[1]
-        if warning:
-            click.echo(f"warning: {warning}", err=True)
+        convention, said = resolve_setting(pose_path, "convention", convention, "udp", "--convention")
+        for warning in (resolve_setting(pose_path, "padding", padding, None, "--padding")[1], said):
+            if warning:
+                click.echo(f"warning: {warning}", err=True)
+    convention = convention or "udp"
     detector = load_detector(detector_path, det_size, device) if detector_path else None
-    pose = load_pose(pose_path, device, padding=padding, flip_test=flip_test, batch=batch) if pose_path else None
+    pose = load_pose(pose_path, device, padding=padding, flip_test=flip_test, batch=batch,
+                     convention=convention) if pose_path else None
     res = predict(source, detector, pose, images_root=images_root, det_threshold=det_threshold, nms_iou=nms_iou,
-                  kpt_threshold=kpt_threshold, max_frames=max_frames, render=render_out)
+                  kpt_threshold=kpt_threshold, max_frames=max_frames, render=render_out, convention=convention)
     write_json(output, res.results)
     frames_path = output.with_name(output.stem + ".frames.json")
     write_json(frames_path, {"source": source, "frames": res.frames, "dropped_frames": res.dropped_frames}, indent=True)

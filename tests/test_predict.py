@@ -215,3 +215,104 @@ def test_pose_batches_give_the_same_keypoints(models, sample, tmp_path):
     assert len(outs[0]) == len(outs[1]) > 1
     for a, b in zip(*outs):
         assert np.allclose(a["keypoints"], b["keypoints"], atol=1e-2)
+
+
+def _authors_pipeline(det_path: Path, pose_path: Path, frame: np.ndarray, conf: float, iou_thr: float,
+                      padding: float = 1.1) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The FlyPose authors' inference, re-written here from its behaviour (not from flypose_data):
+    sessions per call, float32 boxes clipped to the last pixel, NMS over argsort()[::-1], boxes
+    outside kept; one crop per call, warp mapping the box centre to (96, 128) at one scale
+    min(192 / w, 256 / h) of the padded box, 0-255 mean/std on RGB, argmax + 0.25 px towards the
+    higher neighbour, x 4, inverse warp, score at the rounded peak. Returns (xyxy, (17, 3)) per person."""
+    import cv2
+
+    det = ort.InferenceSession(str(det_path), providers=["CPUExecutionProvider"])
+    pose = ort.InferenceSession(str(pose_path), providers=["CPUExecutionProvider"])
+    h, w = frame.shape[:2]
+    size = det.get_inputs()[0].shape[2:]
+    x = (cv2.resize(frame, (size[1], size[0]), interpolation=cv2.INTER_LINEAR).astype(np.float32) / 255.0)
+    labels, boxes, scores = det.run(None, {"images": x.transpose(2, 0, 1)[None],
+                                           "orig_target_sizes": np.array([[w, h]], np.int64)})
+    sel = (labels[0] == 0) & (scores[0] >= conf)
+    boxes, scores = boxes[0][sel].astype(np.float32), scores[0][sel].astype(np.float32)
+    boxes[:, 0::2] = np.clip(boxes[:, 0::2], 0, w - 1)
+    boxes[:, 1::2] = np.clip(boxes[:, 1::2], 0, h - 1)
+    order, kept = list(np.argsort(scores)[::-1]), []
+    area = lambda b: max(0.0, b[2] - b[0]) * max(0.0, b[3] - b[1])  # noqa: E731
+    while order:
+        i = order.pop(0)
+        kept.append(i)
+        survivors = []
+        for j in order:
+            a, b = boxes[i], boxes[j]
+            inter = max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+            if inter / (area(a) + area(b) - inter + 1e-6) <= iou_thr:
+                survivors.append(j)
+        order = survivors
+    mean, std = np.float32([123.675, 116.28, 103.53]), np.float32([58.395, 57.12, 57.375])
+    out = []
+    for box in boxes[kept]:
+        c = np.float32([(box[0] + box[2]) * 0.5, (box[1] + box[3]) * 0.5])
+        bw = max(np.float32((box[2] - box[0]) * padding), np.float32(1))
+        bh = max(np.float32((box[3] - box[1]) * padding), np.float32(1))
+        s = min(192 / bw, 256 / bh)
+        src = np.float32([c, c + [1, 0], c + [0, 1]])
+        dst = np.float32([[96, 128], [96 + s, 128], [96, 128 + s]])
+        m = cv2.getAffineTransform(src, dst)
+        crop = cv2.warpAffine(frame, m, (192, 256), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=(0, 0, 0)).astype(np.float32)[:, :, ::-1]
+        hm = pose.run(None, {pose.get_inputs()[0].name: ((crop - mean) / std).transpose(2, 0, 1)[None]})[0][0]
+        k, hh, hw = hm.shape
+        py, px = np.unravel_index(hm.reshape(k, -1).argmax(1), (hh, hw))
+        px, py = px.astype(np.float64), py.astype(np.float64)
+        inside = (px >= 1) & (px < hw - 1) & (py >= 1) & (py < hh - 1)
+        j, yi, xi = np.arange(k), py.astype(int), px.astype(int)
+        dx = np.sign(hm[j, yi, np.minimum(xi + 1, hw - 1)] - hm[j, yi, np.maximum(xi - 1, 0)])
+        dy = np.sign(hm[j, np.minimum(yi + 1, hh - 1), xi] - hm[j, np.maximum(yi - 1, 0), xi])
+        px, py = px + 0.25 * dx * inside, py + 0.25 * dy * inside
+        score = hm[j, np.clip(np.round(py), 0, hh - 1).astype(int), np.clip(np.round(px), 0, hw - 1).astype(int)]
+        inv = cv2.invertAffineTransform(m)
+        pts = np.column_stack([px * 4, py * 4, np.ones(k)]) @ inv.T
+        out.append((box.astype(np.float64), np.column_stack([pts, score])))
+    return out
+
+
+def test_flypose_reference_convention_reproduces_the_authors_pipeline(models, tmp_path):
+    """The same ONNX files through `predict --convention flypose-reference` and through the authors'
+    pipeline: the same persons, boxes within 0.01 px, keypoints within 0.01 px."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    frame = (rng.random((1080, 1920, 3)) * 255).astype(np.uint8)
+    frame = cv2.GaussianBlur(frame, (0, 0), 5)
+    cv2.imwrite(str(tmp_path / "f.png"), frame)
+    ref = _authors_pipeline(models["det_onnx"], models["pose_onnx"], frame, conf=0.0, iou_thr=0.3)
+    res = CliRunner().invoke(main, ["predict", str(tmp_path / "f.png"), "--detector", str(models["det_onnx"]), "--pose",
+                                    str(models["pose_onnx"]), "--det-threshold", "0", "--convention", "flypose-reference",
+                                    "-o", str(tmp_path / "r.json")])
+    assert res.exit_code == 0, res.output
+    got = json.loads((tmp_path / "r.json").read_text())
+    assert len(got) == len(ref) > 5
+    for r, (box, kp) in zip(got, ref):
+        x, y, w, h = r["bbox"]
+        assert np.abs(np.array([x, y, x + w, y + h]) - box).max() < 0.01
+        k = np.reshape(r["keypoints"], (17, 3))
+        assert np.abs(k[:, :2] - kp[:, :2]).max() < 0.01
+        assert np.abs(k[:, 2] - kp[:, 2]).max() < 2e-3
+    # the default convention differs on the same files (UDP crop and decode, boxes clipped to w/h)
+    res = CliRunner().invoke(main, ["predict", str(tmp_path / "f.png"), "--detector", str(models["det_onnx"]), "--pose",
+                                    str(models["pose_onnx"]), "--det-threshold", "0", "-o", str(tmp_path / "u.json")])
+    assert res.exit_code == 0, res.output
+    udp = json.loads((tmp_path / "u.json").read_text())
+    assert not np.allclose(np.array([u["keypoints"] for u in udp[:5]]), np.array([g["keypoints"] for g in got[:5]]))
+
+
+def test_reference_nms_visits_ties_in_reversed_order_and_keeps_boxes_outside():
+    from flypose_data.predict.reference import postprocess_boxes
+
+    boxes = np.array([[0, 0, 10, 10], [1, 0, 11, 10], [2000, 50, 2100, 90]], np.float64)
+    scores = np.array([0.5, 0.5, 0.4])
+    kept, s = postprocess_boxes(boxes, scores, 1920, 1080, 0.3)
+    assert kept[0].tolist() == [1, 0, 11, 10]               # argsort()[::-1]: the later of two equal scores
+    assert len(kept) == 2 and kept[1].tolist() == [1919, 50, 1919, 90]  # outside: a zero-width box on the edge
+    assert kept.dtype == np.float32

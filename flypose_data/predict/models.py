@@ -85,14 +85,21 @@ class TorchDetector:
 class PoseModel:
     """Crops of every box of a frame in one batch through the model; keypoints in image pixels."""
 
-    def __init__(self, run, padding: float = 1.1, flip_test: bool = False, batch: int = 64):
+    def __init__(self, run, padding: float = 1.1, flip_test: bool = False, batch: int = 64, convention: str = "udp"):
+        from .reference import CONVENTIONS
+
+        if convention not in CONVENTIONS:
+            raise FlyposeError(f"--convention {convention!r}: choose one of {', '.join(CONVENTIONS)}")
         self.run, self.padding, self.flip_test, self.batch = run, padding, flip_test, max(1, batch)
+        self.convention = convention
 
     def __call__(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
         from ..train.pose import _warp, crop_matrix, decode_heatmaps, normalise, to_image
 
         if not len(boxes_xywh):
             return np.zeros((0, 17, 3))
+        if self.convention == "flypose-reference":
+            return self._reference(frame_bgr, np.asarray(boxes_xywh, np.float64))
         matrices = [crop_matrix(b, self.padding) for b in boxes_xywh]
         # warp the BGR frame and turn only the crops to RGB: no copy of the whole frame
         x = np.stack([normalise(_warp(frame_bgr, m)[:, :, ::-1]) for m in matrices]).astype(np.float32)
@@ -103,6 +110,23 @@ class PoseModel:
             out[i, :, :2] = to_image(pts, m)
             out[i, :, 2] = scores
         return out
+
+    def _reference(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
+        """The authors' crop, normalisation (on 0-255 values) and decode (predict.reference)."""
+        import cv2
+
+        from ..train.pose import MEAN, STD
+        from . import reference
+
+        xyxy = np.column_stack([boxes_xywh[:, :2], boxes_xywh[:, :2] + boxes_xywh[:, 2:]]).astype(np.float32)
+        matrices = [reference.crop_matrix(b, self.padding) for b in xyxy]
+        mean, std = MEAN * 255, STD * 255
+        x = np.stack([((cv2.warpAffine(frame_bgr, m, (192, 256), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                       borderValue=(0, 0, 0)).astype(np.float32)[:, :, ::-1] - mean) / std
+                       ).transpose(2, 0, 1) for m in matrices]).astype(np.float32)
+        hm = np.concatenate([self._heatmaps(x[i:i + self.batch]) for i in range(0, len(x), self.batch)])
+        return np.stack([reference.decode(h.astype(np.float32), cv2.invertAffineTransform(m).astype(np.float32))
+                         for h, m in zip(hm, matrices)]).astype(np.float64)
 
     def flip_spread(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
         """How far the pose of each box moves when its crop is mirrored: the mean distance of the 17

@@ -177,7 +177,7 @@ def nms(boxes_xyxy: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
 
 def predict(source: str | Path, detector=None, pose=None, *, images_root: str | Path | None = None,
             det_threshold: float = 0.7, nms_iou: float | None = 0.3, kpt_threshold: float = 0.2,
-            max_frames: int | None = None, render: str | Path | None = None) -> Prediction:
+            max_frames: int | None = None, render: str | Path | None = None, convention: str = "udp") -> Prediction:
     """Run the pipeline. `detector` alone gives box results; `pose` alone needs a COCO source
     (its ground-truth boxes, score 1); both give keypoint results with person scores (the box
     score times the mean keypoint score above `kpt_threshold`)."""
@@ -198,16 +198,7 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
                                dropped=dropped):
             h, w = frame.image.shape[:2]
             if detector is not None:
-                xyxy, scores = detector(frame.image)
-                keep = scores >= det_threshold
-                xyxy, scores = xyxy[keep], scores[keep]
-                xyxy = np.column_stack([np.clip(xyxy[:, [0, 2]], 0, w), np.clip(xyxy[:, [1, 3]], 0, h)])[:, [0, 2, 1, 3]] \
-                    if len(xyxy) else xyxy.reshape(0, 4)
-                valid = (xyxy[:, 2] > xyxy[:, 0]) & (xyxy[:, 3] > xyxy[:, 1]) if len(xyxy) else np.zeros(0, bool)
-                xyxy, scores = xyxy[valid], scores[valid]
-                order = nms(xyxy, scores, nms_iou) if nms_iou is not None else np.argsort(-scores, kind="stable")
-                xyxy, scores = xyxy[order], scores[order]
-                boxes = np.column_stack([xyxy[:, :2], xyxy[:, 2:] - xyxy[:, :2]]) if len(xyxy) else np.zeros((0, 4))
+                boxes, scores = _detections(detector, frame.image, det_threshold, nms_iou, convention)
             else:
                 boxes = np.asarray(frame.boxes or [], np.float64).reshape(-1, 4)
                 scores = np.ones(len(boxes))
@@ -227,6 +218,29 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
             writer.close()
     return Prediction(results, frames, dropped_frames=dropped[0], seconds=time.perf_counter() - t0,
                       kind="keypoints" if pose else "bbox")
+
+
+def _detections(detector, image: np.ndarray, det_threshold: float, nms_iou: float | None,
+                convention: str) -> tuple[np.ndarray, np.ndarray]:
+    """The detector's person boxes (xywh) and scores after the threshold, clipping and NMS, best first."""
+    h, w = image.shape[:2]
+    xyxy, scores = detector(image)
+    keep = scores >= det_threshold
+    xyxy, scores = xyxy[keep], scores[keep]
+    if convention == "flypose-reference":  # the authors' clipping, NMS order, and boxes outside kept
+        from .reference import postprocess_boxes
+
+        ref_xyxy, ref_scores = postprocess_boxes(xyxy, scores, w, h, nms_iou)
+        xyxy, scores = ref_xyxy.astype(np.float64), ref_scores.astype(np.float64)
+    else:
+        xyxy = np.column_stack([np.clip(xyxy[:, [0, 2]], 0, w), np.clip(xyxy[:, [1, 3]], 0, h)])[:, [0, 2, 1, 3]] \
+            if len(xyxy) else xyxy.reshape(0, 4)
+        valid = (xyxy[:, 2] > xyxy[:, 0]) & (xyxy[:, 3] > xyxy[:, 1]) if len(xyxy) else np.zeros(0, bool)
+        xyxy, scores = xyxy[valid], scores[valid]
+        order = nms(xyxy, scores, nms_iou) if nms_iou is not None else np.argsort(-scores, kind="stable")
+        xyxy, scores = xyxy[order], scores[order]
+    boxes = np.column_stack([xyxy[:, :2], xyxy[:, 2:] - xyxy[:, :2]]) if len(xyxy) else np.zeros((0, 4))
+    return boxes, scores
 
 
 def _frame_results(image_id: int, boxes: np.ndarray, scores: np.ndarray, kps: np.ndarray | None,
