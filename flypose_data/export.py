@@ -2,7 +2,8 @@
 RT-DETRv2 repository's dataset config, and an mmpose 1.x top-down dataset config.
 
 YOLO has no ignore regions: a don't-care box either is filled with the image's mean colour in an
-exported copy of its image (`dont_care="fill"`, the default, the same rule the training wrapper
+exported copy of its image, written as PNG so every other pixel stays as decoded from the source
+(`dont_care="fill"`, the default, the same rule the training wrapper
 applies), or its image is linked unchanged and the box listed in `dont_care.json` ("list").
 Either way the count is reported. File names are flattened (`visdrone/train/a.jpg` ->
 `visdrone__train__a.jpg`, as YOLO pairs images and labels by stem); `export.json` maps them back.
@@ -73,9 +74,10 @@ def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, i
     listed: dict[str, list[list[float]]] = {}
     n_persons = n_regions = n_region_images = 0
     listing: list[str] = []  # every image, a training set's repeated copies as often as they repeat
+    written: dict[str, str] = {}  # flat name -> the file written (a filled copy is a PNG)
     for im in persons.image_records:
         flat = flat_name(im["file_name"])
-        listing.append(f"./images/{flat}")
+        listing.append(flat)
         if flat in names:
             if names[flat]["file_name"] == im["file_name"]:
                 continue  # a repeat copy of an image already written (build's 'repeat')
@@ -101,12 +103,17 @@ def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, i
         if regions:
             n_regions += len(regions)
             n_region_images += 1
+        written[flat] = flat
         if regions and dont_care == "fill":
+            # PNG, lossless: every pixel outside the filled regions is the source's decoded pixel (a
+            # JPEG written again would be quantised again, up to tens of grey levels off)
             img = fill_dont_care(read_image(images, im["file_name"]), regions)
-            ok, buf = cv2.imencode(Path(flat).suffix or ".jpg", img)
+            ok, buf = cv2.imencode(".png", img)
             if not ok:
                 raise FlyposeError(f"{src}: could not encode the filled copy")
-            dst = out / "images" / flat
+            written[flat] = f"{Path(flat).stem}.png"
+            names[flat]["written"] = written[flat]
+            dst = out / "images" / written[flat]
             if dst.is_symlink():
                 dst.unlink()
             atomic_write_bytes(dst, buf.tobytes())
@@ -120,6 +127,7 @@ def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, i
                 atomic_write_bytes(dst, src.read_bytes())
             else:
                 _link(src, out / "images" / flat)
+    listing = [f"./images/{written[flat]}" for flat in listing]
     atomic_write_bytes(out / "images.txt", ("\n".join(listing) + "\n").encode())
     atomic_write_bytes(out / "data.yaml", _yaml({"path": str(out.resolve()), "train": "images.txt",
                                                  "val": "images.txt", "nc": 1, "names": {0: "person"}}))

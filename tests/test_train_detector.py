@@ -227,16 +227,34 @@ def test_export_yolo_round_trips_through_the_yolo_reader(sample, tmp_path, dont_
     boxes_back = {im["file_name"]: sorted(got.annotation_records[r]["bbox"] for r in got.by_image()[im["id"]].tolist())
                   for im in got.image_records}
     rows = src.by_image()
+    exported = json.loads((out / "export.json").read_text())["images"]
     for im in src.image_records:
         want = sorted(a["bbox"] for a in (src.annotation_records[r] for r in rows[im["id"]].tolist())
                       if not a.get("iscrowd"))
-        have = boxes_back[flat_name(im["file_name"])]
+        flat = flat_name(im["file_name"])
+        have = boxes_back[exported[flat].get("written", flat)]
         assert len(have) == len(want)
         for h, w in zip(have, want):
             assert h == pytest.approx(w, abs=1e-6 * max(im["width"], im["height"]) + 1e-3)  # 6 decimals
     if dont_care == "list":
         listed = json.loads((out / "dont_care.json").read_text())
         assert sum(len(v) for v in listed.values()) == regions
+    else:  # filled copies are PNG: every pixel outside the regions is the source's, exactly
+        import cv2
+
+        filled = [(flat, e) for flat, e in exported.items() if "written" in e]
+        assert filled and all(e["written"].endswith(".png") for _, e in filled)
+        bs = BuiltSet.open(sample / "train.json")
+        for flat, e in filled:
+            original = cv2.imread(str(bs.image_paths(src.subset([list(src.file_names).index(e["file_name"])]))[0]))
+            copy = cv2.imread(str(out / "images" / e["written"]))
+            inside = np.zeros(original.shape[:2], bool)
+            for r in rows[e["image_id"]].tolist():
+                a = src.annotation_records[r]
+                if a.get("iscrowd"):
+                    x, y, w, h = a["bbox"]
+                    inside[int(np.floor(y)):int(np.ceil(y + h)), int(np.floor(x)):int(np.ceil(x + w))] = True
+            assert inside.any() and np.array_equal(copy[~inside], original[~inside])
 
 
 def test_export_rtdetr_config_writes_paths_that_exist(sample, tmp_path):
