@@ -128,7 +128,7 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
         sample = fo.Sample(filepath=str(path) if path is not None else im.file_name,
                            metadata=fo.ImageMetadata(width=im.width, height=im.height),
                            tags=sorted(tags["samples"].get(k, ())), image_id=im.id, file_name=im.file_name,
-                           repeat=copies[im.file_name])
+                           repeat=copies[im.file_name], coco_record=_record_text(unique.image_records[k]))
         for key in IMAGE_ATTRIBUTES:
             value = im.attributes.get(key)
             sample[key] = float(value) if key in _FLOAT_FIELDS and isinstance(value, (int, float)) else value
@@ -138,7 +138,8 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
             label_tags = sorted(tags["labels"].get(a["id"], ()))
             if a.get("iscrowd"):
                 label_tags = ["dont_care", *label_tags]
-            common = {"tags": label_tags, "annotation_id": a["id"], **_gt_eval(matching, a["id"])}
+            common = {"tags": label_tags, "annotation_id": a["id"], "coco_record": _record_text(a),
+                      **_gt_eval(matching, a["id"])}
             x, y, bw, bh = unique.boxes[r].tolist()
             dets.append(_label("Detection", bounding_box=[x / w, y / h, bw / w, bh / h],
                                iscrowd=int(a.get("iscrowd", 0)), **common, **_label_attributes(a, attr_types)))
@@ -154,7 +155,8 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
     dataset.persistent = persistent
     dataset.info = {"flypose_data": {"source": str(getattr(data, "file", data)) if not isinstance(data, PersonSet)
                                      else persons.source, "images": len(persons), "samples": len(unique),
-                                     "findings_without_image": tags["unplaced"]}}
+                                     "findings_without_image": tags["unplaced"],
+                                     "header": _record_text(persons.header)}}
     dataset.skeletons = {GT_KP_FIELD: skeleton(), PRED_KP_FIELD: skeleton()}
     # declared up front, so every attribute is a filter in the App even where no image has a value
     for key in IMAGE_ATTRIBUTES:
@@ -176,6 +178,42 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
         dataset.set_values(field, values, validate=False, progress=False)
     dataset.add_dynamic_sample_fields()  # label attributes (annotation_id, eval, ...) become filters
     return dataset
+
+
+def _record_text(record: Any) -> str:
+    """A COCO record as the JSON text stored beside its sample or label (from_fiftyone reads it back)."""
+    from .io import dumps_json
+
+    return dumps_json(record).decode()
+
+
+def from_fiftyone(dataset: Any) -> PersonSet:
+    """The PersonSet of a dataset (or a view: its samples and its labels) that `to_fiftyone` made,
+    lossless: each image and annotation record is the one it was made from, byte for byte, except
+    a box whose geometry was changed in FiftyOne, which gets the new box (and its area) and keeps
+    every other field. FiftyOne's own COCO exporter is not lossless (see the README)."""
+    import orjson
+
+    fo = import_fiftyone()
+    root = dataset if isinstance(dataset, fo.Dataset) else dataset._dataset  # a view reads its dataset's info
+    info = (root.info or {}).get("flypose_data", {})
+    if "header" not in info:
+        raise FlyposeError(f"FiftyOne dataset {dataset.name!r} was not made by flypose-data's inspect/to_fiftyone "
+                           "(no flypose_data header); its labels cannot be read back losslessly")
+    header = orjson.loads(info["header"])
+    images, annotations = [], []
+    for sample in dataset.select_fields([GT_FIELD, "coco_record"]).iter_samples():
+        im = orjson.loads(sample["coco_record"])
+        images.append(im)
+        w, h = float(im["width"]), float(im["height"])
+        for det in (sample[GT_FIELD].detections if sample[GT_FIELD] is not None else []):
+            a = orjson.loads(det["coco_record"])
+            x, y, bw, bh = det.bounding_box
+            box = [x * w, y * h, bw * w, bh * h]
+            if max(abs(p - q) for p, q in zip(box, a["bbox"])) > 1e-6:  # edited in FiftyOne
+                a = {**a, "bbox": [round(v, 4) for v in box], "area": round(box[2] * box[3], 8)}
+            annotations.append(a)
+    return PersonSet(images, annotations, header, source=f"fiftyone:{dataset.name}")
 
 
 def _label(cls: str, **fields: Any) -> dict[str, Any]:

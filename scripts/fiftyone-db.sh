@@ -22,7 +22,11 @@ fi
 HOME_DIR=${FLYPOSE_DATA_HOME:-${XDG_DATA_HOME:-$HOME/.local/share}/flypose-data}
 LIB_DIR="$HOME_DIR/mongodb-libs"
 
-"$PY" -m pip install -q -e ".[inspect]"
+# fiftyone and fiftyone-db 0.4.5 (the [inspect] extra), unless already there (the install takes a minute)
+if ! "$PY" -c "import importlib.metadata as m, sys; import fiftyone; sys.exit(m.version('fiftyone-db') != '0.4.5')" \
+    > /dev/null 2>&1; then
+  "$PY" -m pip install -q -e ".[inspect]"
+fi
 
 if ls "$LIB_DIR"/libssl.so.1.1 "$LIB_DIR"/libcrypto.so.1.1 > /dev/null 2>&1; then
   echo "fiftyone-db: OpenSSL 1.1 already in $LIB_DIR"
@@ -52,7 +56,28 @@ else
   echo "fiftyone-db: OpenSSL 1.1 unpacked into $LIB_DIR"
 fi
 
+# A plain `import fiftyone` (a user's own notebook, nothing imported from flypose-data) starts the
+# same mongod: wrap it in a script that puts OpenSSL 1.1 on its LD_LIBRARY_PATH. The real binary
+# is kept beside it as mongod.bin; a second run finds the wrapper and leaves it.
+mongod=$("$PY" -c "import os, fiftyone; print(os.path.join(os.path.dirname(fiftyone.__file__), 'db', 'bin', 'mongod'))")
+if [ -f "$mongod" ] && ! grep -q "flypose-data" "$mongod" 2>/dev/null; then
+  mv "$mongod" "$mongod.bin"
+  {
+    echo '#!/bin/sh'
+    echo "# written by flypose-data's scripts/fiftyone-db.sh: this mongod links OpenSSL 1.1, which this Debian lacks"
+    echo "LD_LIBRARY_PATH=\"$LIB_DIR\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}\" exec \"\$(dirname \"\$0\")/mongod.bin\" \"\$@\""
+  } > "$mongod"
+  chmod +x "$mongod"
+  echo "fiftyone-db: $mongod now puts $LIB_DIR on its LD_LIBRARY_PATH (the binary is mongod.bin)"
+fi
+
 # The check: the database starts, takes a write and goes away again, in a throwaway folder.
 db_tmp=$(mktemp -d)
 FIFTYONE_DATABASE_DIR="$db_tmp" "$PY" -c "from flypose_data.inspection import check_database; check_database()"
-rm -rf "$db_tmp"
+# mongod may still be writing its journal as the check's process exits: wait for it, and never fail
+# on the cleanup of a throwaway folder
+for _ in $(seq 1 40); do
+  pgrep -f -- "$db_tmp" > /dev/null 2>&1 || break
+  sleep 0.25
+done
+rm -rf "$db_tmp" 2>/dev/null || true

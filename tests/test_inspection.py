@@ -169,3 +169,58 @@ def test_inspect_cli_and_app_on_loopback(fo, sample, tmp_path):
     finally:
         if fo.dataset_exists(name):
             fo.delete_dataset(name)
+
+
+def test_from_fiftyone_gives_the_set_back_byte_for_byte_where_fiftyones_exporter_loses(fo, sample, dataset_name,
+                                                                                         tmp_path):
+    from flypose_data.inspection import from_fiftyone
+
+    src = PersonSet.from_coco(sample / "train.json").unique_images()
+    ds = to_fiftyone(sample / "train.json", name=dataset_name)
+    back = from_fiftyone(ds)
+    assert back.image_records == src.image_records and back.annotation_records == src.annotation_records
+    assert {k: v for k, v in back.header.items()} == src.header
+    # a view: its samples and labels only; a box moved in FiftyOne comes back moved, the rest as it was
+    part = from_fiftyone(ds.limit(3))
+    assert len(part) == 3 and part.image_records == src.image_records[:3]
+    first = ds.first()
+    det = first.ground_truth.detections[0]
+    x, y, w, h = det.bounding_box
+    det.bounding_box = [x + 0.01, y, w, h]
+    first.save()
+    moved = from_fiftyone(ds)
+    a = next(r for r in moved.annotation_records if r["id"] == det["annotation_id"])
+    b = next(r for r in src.annotation_records if r["id"] == det["annotation_id"])
+    assert a["bbox"][0] == pytest.approx(b["bbox"][0] + 0.01 * first.metadata.width, abs=1e-3)
+    assert {k: v for k, v in a.items() if k not in ("bbox", "area")} == {k: v for k, v in b.items()
+                                                                          if k not in ("bbox", "area")}
+    # FiftyOne's own COCO exporter on the pose set: what the README says it loses
+    pose = to_fiftyone(sample / "test-pose.json", name=dataset_name + "-pose")
+    try:
+        pose.export(export_dir=str(tmp_path / "fo"), dataset_type=fo.types.COCODetectionDataset,
+                    label_field="ground_truth_keypoints", export_media=False)
+        exported = json.loads((tmp_path / "fo/labels.json").read_text())
+    finally:
+        fo.delete_dataset(pose.name)
+    gt = json.loads((sample / "test-pose.json").read_text())
+    kps = [v for a in exported["annotations"] for i, v in enumerate(a.get("keypoints", [])) if i % 3 != 2]
+    assert kps and all(float(v).is_integer() for v in kps)  # whole pixels
+    assert any(not float(v).is_integer() for a in gt["annotations"] for i, v in enumerate(a["keypoints"])
+               if i % 3 != 2)  # the source has sub-pixel points, so the truncation loses something
+    assert all("attributes" not in im for im in exported["images"])
+    assert {im["file_name"] for im in exported["images"]} != {im["file_name"] for im in gt["images"]}
+
+
+def test_a_plain_import_fiftyone_opens_the_inspect_dataset_in_a_fresh_process(sample, tmp_path):
+    """After the README's set-up a user's own notebook (nothing imported from flypose-data, no
+    LD_LIBRARY_PATH) opens the dataset `inspect` made: scripts/fiftyone-db.sh wraps mongod."""
+    db = tmp_path / "db"
+    env = {k: v for k, v in os.environ.items() if k != "LD_LIBRARY_PATH"}
+    env.update(FIFTYONE_DATABASE_DIR=str(db), FIFTYONE_DO_NOT_TRACK="true")
+    made = subprocess.run([sys.executable, "-m", "flypose_data.cli", "inspect", str(sample / "test-pose.json"),
+                           "--name", "plain-import"], env=env, capture_output=True, text=True, timeout=300)
+    assert made.returncode == 0, made.stderr[-2000:]
+    code = "import fiftyone as fo, sys; ds = fo.load_dataset('plain-import'); print(len(ds)); fo.delete_dataset(ds.name)"
+    got = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert got.returncode == 0, got.stderr[-2000:]
+    assert got.stdout.strip().splitlines()[-1] == str(len(json.loads((sample / "test-pose.json").read_text())["images"]))
