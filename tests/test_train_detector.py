@@ -370,3 +370,8 @@ def test_detector_checkpoint_carries_an_rtdetr_image_processor_at_its_training_s
     x = proc(images=np.full((240, 320, 3), 255, np.uint8), return_tensors="np")["pixel_values"]
     assert x.shape == (1, 3, 320, 320) and np.allclose(x, 1.0)  # / 255, no mean/std, as trained here
     assert json.loads((last / "flypose.json").read_text())["input_size"] == [320, 320]
+    from PIL import Image
+    from transformers import pipeline
+
+    found = pipeline("object-detection", model=str(last), threshold=0.0)(Image.fromarray(np.full((240, 320, 3), 90, np.uint8)))
+    assert found and {f["label"] for f in found} == {"person"} and all(f["box"]["xmax"] <= 330 for f in found)
