@@ -85,7 +85,7 @@ CONVERT_HELP = """Convert one split of DATASET (a card name) found at SOURCE int
 @click.argument("dataset", required=False)
 @click.argument("source", required=False, type=click.Path(path_type=Path))
 @click.option("-o", "--output", type=click.Path(path_type=Path), help="Output COCO person json.")
-@click.option("--split", help="Split name (default: the card's default split).")
+@click.option("--split", help="Split name; needed unless SOURCE's own name names one, or the card has only one.")
 @click.option("--images-root", type=click.Path(path_type=Path), help="Image folder, if not where the card expects it.")
 @click.option("--annotations", "annotations_glob", help="Annotation glob relative to SOURCE, overriding the card.")
 @click.option("--strict", is_flag=True, help="Stop at the first problem (non-zero exit).")

@@ -22,6 +22,11 @@ class CorruptRelease(FlyposeError):
     exit_code = 1
 
 
+def extra_hint(extra: str) -> str:
+    """How to install an extra, as the README does it (from the checkout), and from a wheel."""
+    return f"pip install '.[{extra}]' in the checkout (pip install 'flypose-data[{extra}]' from a wheel)"
+
+
 def shown(value: object, limit: int = 80) -> str:
     """A user's value as a message quotes it: a short repr, however large or deeply nested the
     value (a full repr of a 1000-deep list is a RecursionError, of a huge one a wall of text)."""

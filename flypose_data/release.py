@@ -30,7 +30,7 @@ from .core.built_set import ImageFolder, ImageLocator, require_images
 from .core.geometry import greedy_iou_pairs, num_keypoints
 from .core.keypoints import KEYPOINT_NAMES
 from .core.person_set import PersonSet, bin_label, coco_document
-from .errors import CorruptRelease, FlyposeError
+from .errors import CorruptRelease, FlyposeError, extra_hint
 from .images import safe_relative
 from .io import (
     atomic_write_bytes,
@@ -591,7 +591,7 @@ def verify_release(path: str | Path) -> Verification:
                 if _croissant_available():
                     problems += _check_croissant(folder, coco)
                 else:
-                    notes.append("croissant.json not loaded: install mlcroissant (pip install 'flypose-data[release]')")
+                    notes.append(f"croissant.json not loaded: install mlcroissant ({extra_hint('release')})")
         else:
             problems.append("annotations.json is missing")
     return Verification(problems=problems, files=len(present), report=report, notes=notes)

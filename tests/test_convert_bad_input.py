@@ -234,3 +234,28 @@ def test_garbage_never_tracebacks(tmp_path, card_name, garbage):
         assert str(exc)
         return
     assert result.ledger.balanced()
+
+
+def test_huge_and_non_finite_visdrone_fields_are_dropped_without_numpy_noise(tmp_path):
+    import warnings
+
+    root = visdrone_root(tmp_path, {"big": (b"1,2,10,20,1,1,0,0\n" b"1,2,10,20,1,1e400,0,0\n"
+                                            b"1,2,10,20,1,9e30,0,0\n" b"1,2,10,20,inf,1,0,0\n")})
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = convert(load_card("visdrone"), root, split="val")
+    assert [w for w in caught if issubclass(w.category, RuntimeWarning)] == []
+    led = result.ledger
+    assert led.read == led.kept + led.ignored + led.dropped and led.kept == 1 and led.dropped == 3
+
+
+def test_help_and_hints_say_what_the_readme_says():
+    """`--split` has no default (the README's rule), and a missing extra's hint installs it the
+    way the README does, from the checkout."""
+    from flypose_data.errors import extra_hint
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    res = CliRunner().invoke(main, ["convert", "--help"])
+    assert "default split" not in res.output and "--split" in res.output
+    for extra in ("train", "predict"):
+        assert f"pip install '.[{extra}]'" in readme and f"pip install '.[{extra}]'" in extra_hint(extra)

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 from urllib.parse import parse_qs, urlparse
 
-from ..errors import FlyposeError
+from ..errors import FlyposeError, extra_hint
 from .labelstudio import label_config
 
 TOKEN_ENV, TOKEN_FILE_ENV = "LABEL_STUDIO_API_KEY", "LABEL_STUDIO_TOKEN_FILE"
@@ -74,7 +74,7 @@ def connect(url: str, token: str) -> Server:
     try:
         from label_studio_sdk import LabelStudio
     except ImportError:
-        raise FlyposeError("annotate push/pull need label-studio-sdk: pip install -e '.[annotate]' "
+        raise FlyposeError(f"annotate push/pull need label-studio-sdk: {extra_hint('annotate')} "
                            "(Label Studio itself runs in its own venv: scripts/label-studio.sh)") from None
     import httpx
 

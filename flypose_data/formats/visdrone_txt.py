@@ -83,8 +83,11 @@ def _tables(block: np.ndarray, files: list[str], counts: list[int], ledger: Ledg
     bad_file = np.add.reduceat(bad_row, offsets[:-1]) > 0 if len(counts) else np.zeros(0, bool)
     lines = np.concatenate([np.arange(1, c + 1) for c in counts]) if counts else np.zeros(0, int)
     negative = ((block[:, 2] < 0) | (block[:, 3] < 0)) & ~bad_row
-    labels = [CATEGORIES.get(c, f"unknown:{c}") for c in np.nan_to_num(block[:, 5]).astype(np.int64).tolist()]
-    ints = np.nan_to_num(block[:, 4:]).astype(np.int64)
+    # a huge or non-finite field makes its row bad (accounted as a drop above); its cast to int is
+    # meaningless, and numpy's RuntimeWarning about it would only be noise on the terminal
+    with np.errstate(invalid="ignore", over="ignore"):
+        labels = [CATEGORIES.get(c, f"unknown:{c}") for c in np.nan_to_num(block[:, 5]).astype(np.int64).tolist()]
+        ints = np.nan_to_num(block[:, 4:]).astype(np.int64)
     score, trunc, occl = ints[:, 0].tolist(), ints[:, 2].tolist(), ints[:, 3].tolist()
     line_list = lines.tolist()
     out: list[ObjectTable | None] = []

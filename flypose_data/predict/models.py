@@ -21,14 +21,14 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import FlyposeError
+from ..errors import FlyposeError, extra_hint
 
 
 def _session(path: Path):
     try:
         import onnxruntime as ort
     except ImportError:
-        raise FlyposeError("ONNX models need onnxruntime: pip install 'flypose-data[predict]'") from None
+        raise FlyposeError(f"ONNX models need onnxruntime: {extra_hint('predict')}") from None
     try:
         return ort.InferenceSession(str(path), providers=ort.get_available_providers())
     except Exception as exc:  # onnxruntime raises its own Fail/InvalidGraph

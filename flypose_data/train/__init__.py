@@ -1,6 +1,6 @@
 """Training wrappers over Hugging Face transformers (the [train] extra): RT-DETRv2 with NWD.
 
-    pip install torch==2.13.0 && pip install 'flypose-data[train]'
+    pip install torch==2.13.0 && pip install '.[train]' torch==2.13.0   (in the checkout)
 
 Import the pieces from their modules (`flypose_data.train.detector`, `.nwd`, `.models`,
 `.detection_data`); this package's import needs no torch, so the CLI can say what to install.
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 
-from ..errors import FlyposeError
+from ..errors import FlyposeError, extra_hint
 
 TRAIN_PACKAGES = ("torch", "transformers", "scipy", "accelerate")
 
@@ -19,7 +19,7 @@ def require_train_extra() -> None:
     missing = [m for m in TRAIN_PACKAGES if importlib.util.find_spec(m) is None]
     if missing:
         raise FlyposeError(f"training needs {', '.join(missing)}: pip install torch==2.13.0 (the CPU wheel, first) "
-                           "and then pip install 'flypose-data[train]'")
+                           f"and then {extra_hint('train')}")
 
 
 def nwd(boxes1, boxes2, constant: float = 12.8):
