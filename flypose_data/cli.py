@@ -44,6 +44,15 @@ def main(ctx: click.Context, debug: bool) -> None:
     ctx.obj["debug"] = debug
 
 
+_ALLOW_OTHER_SET = click.option("--allow-other-set", is_flag=True,
+                                help="Use findings/results/eval files made from another set anyway (a warning says so).")
+
+
+def _warn(warnings: list[str]) -> None:
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
+
+
 def _print_conversion(result, out: Path, report: Path, quiet: bool) -> None:
     if quiet:
         return
@@ -234,7 +243,11 @@ def eval_cmd(gt, results, iou_type, max_dets, area_ranges, sigmas, by, category,
                    category=category)
     click.echo(format_summary(res))
     if json_path:
-        write_json(json_path, res.to_dict(), indent=True)
+        from .core.identity import KEY, identity
+        from .core.person_set import PersonSet
+
+        gt_set = PersonSet.from_coco(gt)  # which set the stats are about (core.identity)
+        write_json(json_path, {**res.to_dict(), KEY: identity(gt_set.image_records, gt)}, indent=True)
         click.echo(f"json {json_path}")
     if plot_path:
         plot_pr(res, plot_path)
@@ -291,7 +304,12 @@ def validate_cmd(file, images_root, margin, json_path, fix_path, examples):
     report, data = validate_file(file, images_root=images_root, margin=margin)
     click.echo(format_report(report, examples))
     if json_path:
-        write_json(json_path, report.to_dict(), indent=True)
+        from .core.identity import KEY, identity
+
+        doc = report.to_dict()
+        if isinstance(data, dict) and isinstance(data.get("images"), list):
+            doc[KEY] = identity(data["images"], file)  # which set the findings are about (core.identity)
+        write_json(json_path, doc, indent=True)
         click.echo(f"json {json_path}")
     if fix_path and data is not None:
         changed = write_fixed(data, file, fix_path)
@@ -320,13 +338,16 @@ def _data_arg(data: Path, set_name: str | None):
 @click.option("--threshold", default=0.5, show_default=True, help="IoU (boxes) or OKS (keypoints) of a match.")
 @click.option("--launch", is_flag=True, help="Serve the FiftyOne App on 127.0.0.1 and wait (Ctrl-C stops).")
 @click.option("--port", default=5151, show_default=True)
-def inspect_cmd(data, set_name, images_root, results, findings, name, threshold, launch, port):
+@_ALLOW_OTHER_SET
+def inspect_cmd(data, set_name, images_root, results, findings, name, threshold, launch, port, allow_other_set):
     """Load a set (and predictions, and validator findings) into a persistent FiftyOne dataset."""
     from .inspection import launch as launch_app
     from .inspection import to_fiftyone
 
+    said: list[str] = []
     ds = to_fiftyone(_data_arg(data, set_name), images_root=images_root, results=results, findings=findings,
-                     name=name, threshold=threshold)
+                     name=name, threshold=threshold, allow_other_set=allow_other_set, warnings=said)
+    _warn(said)
     gt = ds.count("ground_truth.detections")
     line = f"FiftyOne dataset {ds.name!r}: {len(ds)} samples, {gt} ground-truth objects"
     if "ground_truth_keypoints" in ds.get_field_schema():
@@ -352,14 +373,18 @@ def inspect_cmd(data, set_name, images_root, results, findings, name, threshold,
 @click.option("-n", "n", type=click.IntRange(min=1), help="At most N images (default all; 48 with --grid).")
 @click.option("--grid", "as_grid", is_flag=True, help="One contact sheet OUT/grid.png instead of one PNG per image.")
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path), help="Output folder.")
-def render_cmd(data, set_name, images_root, results, where, sort, n, as_grid, out_dir):
+@_ALLOW_OTHER_SET
+def render_cmd(data, set_name, images_root, results, where, sort, n, as_grid, out_dir, allow_other_set):
     """Overlays: boxes, skeletons, don't-care regions and predictions drawn on the images, as PNG."""
     from .overlay import render_set
 
     target = _data_arg(data, set_name)
     target = target.file if hasattr(target, "file") else target
+    said: list[str] = []
     written = render_set(target, out_dir, images_root=images_root, results=results, where=list(where), sort=sort,
-                         n=n, as_grid=as_grid, progress=sys.stderr.isatty())
+                         n=n, as_grid=as_grid, progress=sys.stderr.isatty(), allow_other_set=allow_other_set,
+                         warnings=said)
+    _warn(said)
     click.echo(f"wrote {len(written)} PNG file(s) to {out_dir}")
 
 
@@ -370,13 +395,18 @@ def render_cmd(data, set_name, images_root, results, where, sort, n, as_grid, ou
 @click.option("--findings", type=click.Path(path_type=Path), help="A 'validate --json' output.")
 @click.option("--eval", "eval_json", type=click.Path(path_type=Path), help="An 'eval --json' output.")
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path), help="The HTML file to write.")
-def report_cmd(data, set_name, images_root, findings, eval_json, output):
+@_ALLOW_OTHER_SET
+def report_cmd(data, set_name, images_root, findings, eval_json, output, allow_other_set):
     """One self-contained HTML page: counts, per-source table, plots, visibility, findings, scores."""
     from .report import write_report
 
     target = _data_arg(data, set_name)
     target = target.file if hasattr(target, "file") else target
-    click.echo(f"wrote {write_report(target, output, images_root=images_root, findings=findings, eval_json=eval_json)}")
+    said: list[str] = []
+    written = write_report(target, output, images_root=images_root, findings=findings, eval_json=eval_json,
+                           allow_other_set=allow_other_set, warnings=said)
+    _warn(said)
+    click.echo(f"wrote {written}")
 
 
 @main.group("train")
@@ -523,7 +553,14 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
                   kpt_threshold=kpt_threshold, max_frames=max_frames, render=render_out, convention=convention)
     write_json(output, res.results)
     frames_path = output.with_name(output.stem + ".frames.json")
-    write_json(frames_path, {"source": source, "frames": res.frames, "dropped_frames": res.dropped_frames}, indent=True)
+    about = {}
+    if not is_stream(source) and str(source).lower().endswith(".json"):
+        from .core.identity import KEY, identity
+        from .core.person_set import PersonSet
+
+        about = {KEY: identity(PersonSet.from_coco(source).image_records, source)}  # core.identity
+    write_json(frames_path, {"source": source, "frames": res.frames, "dropped_frames": res.dropped_frames, **about},
+               indent=True)
     fps = len(res.frames) / res.seconds if res.seconds else 0.0
     behind = f", {res.dropped_frames} stream frame(s) dropped while behind" if res.dropped_frames else ""
     click.echo(f"{len(res.frames)} frame(s), {len(res.results)} {res.kind} result(s) in {res.seconds:.1f} s "
@@ -628,8 +665,9 @@ def annotate_config_cmd(output):
 @click.option("--kpt-threshold", type=float, default=0.2, show_default=True, help="Points above it become pre-labels.")
 @_DOC_ROOT
 @click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="Label Studio tasks .json.")
+@_ALLOW_OTHER_SET
 def annotate_tasks_cmd(data, set_name, images_root, results, detector_path, pose_path, det_threshold, findings,
-                       priority, limit, kpt_threshold, document_root, output):
+                       priority, limit, kpt_threshold, document_root, output, allow_other_set):
     """Label Studio tasks for DATA's images: model pre-labels as predictions, or its own annotations to correct."""
     from .annotate.roundtrip import make_review_tasks, predict_prelabels
     from .io import check_outputs, write_json
@@ -647,9 +685,11 @@ def annotate_tasks_cmd(data, set_name, images_root, results, detector_path, pose
             require_train_extra()
         prelabels = predict_prelabels(source, detector_path, pose_path, images_root, det_threshold=det_threshold,
                                       kpt_threshold=kpt_threshold, with_flip_spread=priority == "uncertainty")
+    said: list[str] = []
     tasks = make_review_tasks(source, images_root=images_root, root=document_root, results=results,
                               prelabels=prelabels, findings=findings, priority=priority, limit=limit,
-                              kpt_threshold=kpt_threshold)
+                              kpt_threshold=kpt_threshold, allow_other_set=allow_other_set, warnings=said)
+    _warn(said)
     write_json(output, tasks, indent=True)
     what = "predictions" if (results or prelabels) else "pre-filled annotations"
     worst = tasks[0]["data"] if tasks else None

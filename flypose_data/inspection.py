@@ -97,12 +97,26 @@ def skeleton():
 def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | Path | None = None,
                 name: str | None = None, results: str | Path | list | None = None,
                 findings: str | Path | dict | None = None, threshold: float = 0.5,
-                persistent: bool = True, overwrite: bool = True):
+                persistent: bool = True, overwrite: bool = True, allow_other_set: bool = False,
+                warnings: list[str] | None = None):
     """A FiftyOne dataset of `data` (a COCO person file, a PersonSet or a BuiltSet), optionally with
     `results` (a COCO results list) matched to the ground truth and `findings` (validate --json)
     as tags. An existing dataset of the same `name` is replaced unless `overwrite=False`."""
+    from .core.identity import check_document, check_results
+
     fo = import_fiftyone()
     persons, images = load_with_images(data, images_root)
+    # every input checked before an existing dataset of the name is touched
+    said = warnings if warnings is not None else []
+    if isinstance(findings, (str, Path)):
+        path, findings = findings, read_json(findings)
+        said += [w for w in check_document(findings, persons, path, "validate --json output", allow_other_set)
+                 if "records no set" not in w]
+    if isinstance(results, (str, Path)):
+        path, results = results, read_json(results)
+        if not isinstance(results, list):
+            raise FlyposeError(f"{path}: expected a COCO results list")
+        said += check_results(results, persons, path, allow_other_set)
     name = name or _default_name(data)
     if fo.dataset_exists(name):
         if not overwrite:

@@ -219,13 +219,22 @@ def _insets(img: np.ndarray, boxes: list[tuple[float, float, float, float]], wid
 def render_set(data: PersonSet | str | Path, out_dir: str | Path, *, images_root: str | Path | None = None,
                results: str | Path | list | None = None, where: list[str] | None = None, sort: str = "id",
                n: int | None = None, as_grid: bool = False, progress: bool = False,
-               workers: int | None = None) -> list[Path]:
+               workers: int | None = None, allow_other_set: bool = False,
+               warnings: list[str] | None = None) -> list[Path]:
     """Write overlays of `data` into `out_dir`: one PNG per image (named after its file_name), or
-    with `as_grid` one contact sheet `grid.png`. Returns the written paths."""
+    with `as_grid` one contact sheet `grid.png`. Returns the written paths. `results` must be about
+    this set (core.identity) unless `allow_other_set`; what was let through goes into `warnings`."""
+    from .core.identity import check_results
+
     persons, images = load_with_images(data, images_root)
     result_list = read_json(results) if isinstance(results, (str, Path)) else results
     if result_list is not None and not isinstance(result_list, list):
         raise FlyposeError(f"{results}: expected a COCO results list")
+    if result_list is not None:
+        said = check_results(result_list, persons, results if isinstance(results, (str, Path)) else "<results>",
+                             allow_other_set)
+        if warnings is not None:
+            warnings += said
     conditions = [parse_where(w) for w in where or []]
     unique = persons.unique_images()
     items, status_of_gt = plan(unique, result_list, conditions, sort, n if n else (48 if as_grid else None))

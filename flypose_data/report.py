@@ -137,9 +137,20 @@ class _Thumbs:
 
 def build_report(data: PersonSet | str | Path, *, images_root: str | Path | None = None,
                  findings: str | Path | dict | None = None, eval_json: str | Path | dict | None = None,
-                 title: str | None = None) -> str:
-    """The HTML page (a string). Thumbnails need the images: `images_root`, or a built set's file."""
+                 title: str | None = None, allow_other_set: bool = False, warnings: list[str] | None = None) -> str:
+    """The HTML page (a string). Thumbnails need the images: `images_root`, or a built set's file.
+    `findings` and `eval_json` must be about this set (core.identity) unless `allow_other_set`;
+    what was let through goes into `warnings`."""
+    from .core.identity import check_document
+
     persons = PersonSet.from_coco(data)
+    said = warnings if warnings is not None else []
+    docs = {}
+    for key, doc, what in (("findings", findings, "validate --json output"), ("eval", eval_json, "eval --json output")):
+        if doc is not None:
+            docs[key] = doc if isinstance(doc, dict) else read_json(doc)
+            said += [w for w in check_document(docs[key], persons, doc if not isinstance(doc, dict) else "<dict>", what,
+                                               allow_other_set) if "records no set" not in w or key == "eval"]
     images = locate_images(data, images_root)
     unique = persons.unique_images()
     name = title or (Path(data).name if not isinstance(data, PersonSet) else persons.source)
@@ -148,9 +159,9 @@ def build_report(data: PersonSet | str | Path, *, images_root: str | Path | None
     if unique.has_keypoints.any():
         parts.append(_visibility(unique))
     if findings is not None:
-        parts.append(_findings(findings, thumbs))
+        parts.append(_findings(docs["findings"], thumbs, findings))
     if eval_json is not None:
-        parts.append(_eval(eval_json))
+        parts.append(_eval(docs["eval"], eval_json))
     parts.append(_gallery(unique, thumbs, images))
     return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\"><title>{_e(name)} - flypose-data report</title>"
@@ -226,8 +237,7 @@ def _visibility(unique: PersonSet) -> str:
             f'<th>unlabelled (v=0)</th><th>labelled</th></tr></thead><tbody>{body}</tbody></table></div></section>')
 
 
-def _findings(findings: str | Path | dict, thumbs: _Thumbs) -> str:
-    data = findings if isinstance(findings, dict) else read_json(findings)
+def _findings(data: Any, thumbs: _Thumbs, findings: Any) -> str:
     if not isinstance(data, dict) or not isinstance(data.get("findings"), list):
         raise FlyposeError(f"{findings}: not a 'flypose-data validate --json' output (no 'findings' list)")
     by_code: dict[str, list[dict]] = {}
@@ -254,8 +264,7 @@ def _findings(findings: str | Path | dict, thumbs: _Thumbs) -> str:
     return f'<section id="findings"><h2>Validator findings</h2>{summary}{"".join(parts)}</section>'
 
 
-def _eval(eval_json: str | Path | dict) -> str:
-    data = eval_json if isinstance(eval_json, dict) else read_json(eval_json)
+def _eval(data: Any, eval_json: Any) -> str:
     if not isinstance(data, dict) or not isinstance(data.get("named"), dict):
         raise FlyposeError(f"{eval_json}: not a 'flypose-data eval --json' output (no 'named' stats)")
     order = stat_names(data.get("iou_type", "bbox"), data.get("max_dets") or [100])

@@ -224,3 +224,12 @@ def test_a_plain_import_fiftyone_opens_the_inspect_dataset_in_a_fresh_process(sa
     got = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert got.returncode == 0, got.stderr[-2000:]
     assert got.stdout.strip().splitlines()[-1] == str(len(json.loads((sample / "test-pose.json").read_text())["images"]))
+
+
+def test_inspect_refuses_findings_of_another_set_before_touching_an_existing_dataset(fo, sample, dataset_name, tmp_path):
+    to_fiftyone(sample / "test-pose.json", name=dataset_name)
+    CliRunner().invoke(main, ["validate", str(sample / "train.json"), "--json", str(tmp_path / "f.json")])
+    res = CliRunner().invoke(main, ["inspect", str(sample / "test-pose.json"), "--findings", str(tmp_path / "f.json"),
+                                    "--name", dataset_name])
+    assert res.exit_code == 2 and "made from 'train.json'" in res.output, res.output
+    assert fo.dataset_exists(dataset_name) and len(fo.load_dataset(dataset_name)) > 0  # untouched

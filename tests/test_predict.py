@@ -316,3 +316,19 @@ def test_reference_nms_visits_ties_in_reversed_order_and_keeps_boxes_outside():
     assert kept[0].tolist() == [1, 0, 11, 10]               # argsort()[::-1]: the later of two equal scores
     assert len(kept) == 2 and kept[1].tolist() == [1919, 50, 1919, 90]  # outside: a zero-width box on the edge
     assert kept.dtype == np.float32
+
+
+def test_frames_file_records_the_set_the_results_are_about(models, sample, tmp_path):
+    res = CliRunner().invoke(main, ["predict", str(sample / "test-pose.json"), "--pose", str(models["pose_onnx"]),
+                                    "-o", str(tmp_path / "r.json")])
+    assert res.exit_code == 0, res.output
+    frames = json.loads((tmp_path / "r.frames.json").read_text())
+    from flypose_data.core import PersonSet
+    from flypose_data.core.identity import images_fingerprint
+
+    gt = PersonSet.from_coco(sample / "test-pose.json")
+    assert frames["set"] == {"file": "test-pose.json", "images": len(gt),
+                             "images_sha256": images_fingerprint(gt.image_records)}
+    res = CliRunner().invoke(main, ["render", str(sample / "test-aerial.json"), "--results", str(tmp_path / "r.json"),
+                                    "-o", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "test-pose.json" in res.output

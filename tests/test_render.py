@@ -178,3 +178,40 @@ def test_report_in_a_real_browser(sample, tmp_path):
 def test_report_write_names_the_file(sample, tmp_path):
     out = write_report(sample / "test-aerial.json", tmp_path / "r.html")
     assert out.read_text().startswith("<!DOCTYPE html>")
+
+
+def test_files_made_from_another_set_are_refused_or_let_through_with_a_warning(sample, tmp_path):
+    """The README's old sequence: findings of train.json and a bbox eval of test-visdrone fed into
+    the report of test-pose; results of test-visdrone drawn on test-aerial."""
+    run = lambda *a: CliRunner().invoke(main, [str(x) for x in a])  # noqa: E731
+    assert run("validate", sample / "train.json", "--json", tmp_path / "train-findings.json").exit_code in (0, 1)
+    findings = json.loads((tmp_path / "train-findings.json").read_text())
+    assert findings["set"]["file"] == "train.json" and len(findings["set"]["images_sha256"]) == 64
+    vd = json.loads((sample / "test-visdrone.json").read_text())
+    (tmp_path / "vd.json").write_text(json.dumps(detections(vd, seed=2)))
+    assert run("eval", sample / "test-visdrone.json", tmp_path / "vd.json", "--json", tmp_path / "vd-eval.json").exit_code == 0
+    assert json.loads((tmp_path / "vd-eval.json").read_text())["set"]["file"] == "test-visdrone.json"
+
+    res = run("report", sample / "test-pose.json", "--findings", tmp_path / "train-findings.json", "-o", tmp_path / "r.html")
+    assert res.exit_code == 2 and "made from 'train.json'" in res.output and "test-pose.json" in res.output
+    assert "--allow-other-set" in res.output and not (tmp_path / "r.html").exists()
+    res = run("report", sample / "test-pose.json", "--eval", tmp_path / "vd-eval.json", "-o", tmp_path / "r.html")
+    assert res.exit_code == 2 and "made from 'test-visdrone.json'" in res.output
+    res = run("report", sample / "test-pose.json", "--eval", tmp_path / "vd-eval.json", "--allow-other-set",
+              "-o", tmp_path / "r.html")
+    assert res.exit_code == 0 and "warning:" in res.output and "used anyway" in res.output
+    # results: a frames file beside them records the set they were predicted on
+    (tmp_path / "vd.frames.json").write_text(json.dumps({"source": str(sample / "test-visdrone.json"), "frames": [],
+                                                         "set": findings["set"] | {"file": "test-visdrone.json",
+                                                         "images_sha256": json.loads((tmp_path / "vd-eval.json")
+                                                                                     .read_text())["set"]["images_sha256"]}}))
+    aerial_ids = {im["id"] for im in json.loads((sample / "test-aerial.json").read_text())["images"]}
+    (tmp_path / "vd2.json").write_text(json.dumps([r for r in json.loads((tmp_path / "vd.json").read_text())
+                                                   if r["image_id"] in aerial_ids]))
+    (tmp_path / "vd2.frames.json").write_text((tmp_path / "vd.frames.json").read_text())
+    res = run("render", sample / "test-aerial.json", "--results", tmp_path / "vd2.json", "-o", tmp_path / "o")
+    assert res.exit_code == 2 and "test-visdrone.json" in res.output and not (tmp_path / "o").exists()
+    # the right set's files pass in silence
+    assert run("validate", sample / "test-pose.json", "--json", tmp_path / "pf.json").exit_code in (0, 1)
+    res = run("report", sample / "test-pose.json", "--findings", tmp_path / "pf.json", "-o", tmp_path / "ok.html")
+    assert res.exit_code == 0 and "warning" not in res.output

@@ -15,7 +15,6 @@ annotation whose regions come back as they were sent is written back as the base
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 from dataclasses import dataclass, field
@@ -73,13 +72,11 @@ def label_config() -> str:
 
 
 def images_fingerprint(persons: PersonSet) -> str:
-    """A set's identity as annotation files carry it: sha256 of its (image id, file name) pairs, so
-    corrected annotations keep it and another set (ids collide: every built set starts at 1) has
-    another one."""
-    h = hashlib.sha256()
-    for im in sorted(persons.image_records, key=lambda r: r["id"]):
-        h.update(f"{im['id']}\t{im['file_name']}\n".encode())
-    return h.hexdigest()
+    """The set's identity as task data carries it (core.identity: the sha256 of its image ids and
+    names), so corrected annotations keep it and another set has another one."""
+    from ..core.identity import images_fingerprint as fingerprint
+
+    return fingerprint(persons.image_records)
 
 
 # ---------------------------------------------------------------- writing tasks

@@ -31,27 +31,24 @@ RULES = ("findings", "errors", "uncertainty", "order")
 CORRECTABLE = ("kpt.lr_swap_suspect", "kpt.outside_box")
 
 
-def read_findings(path: str | Path, persons: PersonSet) -> list[dict[str, Any]]:
-    """`validate --json` output, each finding's image checked to be one of `persons`' images."""
+def read_findings(path: str | Path, persons: PersonSet, force: bool = False) -> tuple[list[dict[str, Any]], list[str]]:
+    """`validate --json` output about `persons` (core.identity), and the warnings to print."""
+    from ..core.identity import check_document
+
     data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("findings"), list):
         raise FlyposeError(f"{path}: not a 'flypose-data validate --json' file (no 'findings' list)")
-    ids = set(persons.image_ids.tolist())
-    findings = [f for f in data["findings"] if isinstance(f, dict)]
-    stray = [f.get("image_id") for f in findings if f.get("image_id") is not None and f.get("image_id") not in ids]
-    if stray:
-        raise FlyposeError(f"{path}: findings about image {shown(stray[0])}, which is not an image of {persons.source} "
-                           f"({len(stray)} such): were they made from another set? Run 'flypose-data validate "
-                           f"{persons.source} --json F' and give that")
-    return findings
+    warnings = check_document(data, persons, path, "validate --json output", force)
+    return [f for f in data["findings"] if isinstance(f, dict)], warnings
 
 
-def check_results(results: Any, persons: PersonSet, path: str | Path) -> list[dict[str, Any]]:
-    """COCO results about `persons`: a list of {image_id, bbox, score[, keypoints]}, every image one
-    of the set's; where `predict` wrote a `.frames.json` beside them, its file names must be the set's."""
+def check_results(results: Any, persons: PersonSet, path: str | Path, force: bool = False) -> tuple[list[dict], list[str]]:
+    """COCO results about `persons`: a list of {image_id, bbox, score[, keypoints]}, about this set
+    (core.identity); and the warnings to print."""
+    from ..core.identity import check_results as about_this_set
+
     if not isinstance(results, list):
         raise FlyposeError(f"{path}: not COCO results (expected a list of detections)")
-    names = {int(im["id"]): im["file_name"] for im in persons.image_records}
     for i, r in enumerate(results):
         ok = (isinstance(r, dict) and type(r.get("image_id")) is int and isinstance(r.get("bbox"), list)
               and len(r["bbox"]) == 4 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in r["bbox"])
@@ -61,18 +58,7 @@ def check_results(results: Any, persons: PersonSet, path: str | Path) -> list[di
         if not ok:
             raise FlyposeError(f"{path}: results[{i}] is not a COCO detection ({shown(r)}): image_id, bbox [x, y, w, h], "
                                "score, and for poses 51 keypoint numbers")
-        if r["image_id"] not in names:
-            raise FlyposeError(f"{path}: results[{i}].image_id {r['image_id']} is not an image of {persons.source}: "
-                               "results of another set? Predict on this set and give those")
-    frames_path = Path(path).with_name(Path(path).stem + ".frames.json")
-    if frames_path.is_file():
-        frames = read_json(frames_path)
-        for f in (frames.get("frames", []) if isinstance(frames, dict) else []):
-            if isinstance(f, dict) and f.get("id") in names and f.get("file_name") != names[f["id"]]:
-                raise FlyposeError(f"{path}: made on {shown(frames.get('source'))} ({frames_path}: image {f['id']} is "
-                                   f"{shown(f.get('file_name'))}), not on {persons.source} (image {f['id']} is "
-                                   f"{names[f['id']]}): predict on this set and give those results")
-    return results
+    return results, about_this_set(results, persons, path, force)
 
 
 def _findings_scores(findings: Sequence[Mapping[str, Any]]) -> dict[int, tuple[float, str]]:

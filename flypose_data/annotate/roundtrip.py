@@ -74,8 +74,12 @@ def predict_prelabels(data: str | Path, detector: str | Path | None, pose: str |
 def make_review_tasks(data: str | Path, *, images_root: str | Path | None = None,
                       root: str | os.PathLike | None = None, results: str | Path | list[dict] | None = None,
                       prelabels: ModelPrelabels | None = None, findings: str | Path | None = None,
-                      priority: str = "order", limit: int | None = None, kpt_threshold: float = 0.2) -> list[dict]:
-    """Label Studio tasks for the images of `data`, worst first under `priority`, at most `limit`."""
+                      priority: str = "order", limit: int | None = None, kpt_threshold: float = 0.2,
+                      allow_other_set: bool = False, warnings: list[str] | None = None) -> list[dict]:
+    """Label Studio tasks for the images of `data`, worst first under `priority`, at most `limit`.
+    Findings and results must be about `data` (core.identity); what was let through with
+    `allow_other_set` goes into `warnings`."""
+    said = warnings if warnings is not None else []
     persons, images = load_with_images(data, images_root)
     root = document_root(root)
     model_version = "flypose-data"
@@ -85,11 +89,15 @@ def make_review_tasks(data: str | Path, *, images_root: str | Path | None = None
         res_list, spread, model_version = prelabels.results, prelabels.flip_spread, prelabels.model_version
     elif results is not None:
         if isinstance(results, list):
-            res_list = check_results(results, persons, "<results>")
+            res_list, w = check_results(results, persons, "<results>", allow_other_set)
         else:
-            res_list = check_results(read_json(results), persons, results)
+            res_list, w = check_results(read_json(results), persons, results, allow_other_set)
             model_version = f"flypose-data results {Path(results).name}"
-    found = read_findings(findings, persons) if findings is not None else None
+        said += w
+    found = None
+    if findings is not None:
+        found, w = read_findings(findings, persons, allow_other_set)
+        said += [x for x in w if "records no set" not in x]
     scores = priorities(persons, priority, results=res_list, findings=found, kpt_threshold=kpt_threshold,
                         flip_spread=spread)
     rows = queue_order(persons, scores)
