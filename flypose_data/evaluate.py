@@ -371,15 +371,16 @@ class _Loaded:
         return order[np.searchsorted(self.gt_ids, ids, sorter=order)]
 
 
-def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
-    """The ground truth into the engine and into columns (results come next, see _add_results)."""
+def _load_gt(gt: dict, iou_type: str, k: int, source: str = "ground truth") -> _Loaded:
+    """The ground truth into the engine and into columns (results come next, see _add_results);
+    errors name `source` (the file)."""
     from hotcoco import COCO
 
     anns = gt["annotations"]
     if iou_type == "keypoints":
         bad = next((a for a in anns if a.get("keypoints") and len(a["keypoints"]) != 3 * k), None)
         if bad is not None:
-            raise FlyposeError(f"ground truth annotation {bad.get('id')}: keypoints must be {3 * k} numbers; "
+            raise FlyposeError(f"{source}: ground truth annotation {bad.get('id')}: keypoints must be {3 * k} numbers; "
                                "run 'flypose-data validate' on the ground truth")
     # the engine needs only image ids (a size a plain COCO file leaves out, or gives as a float,
     # would stop its loader); a record it still refuses is named by the engine's own words
@@ -388,7 +389,7 @@ def _load_gt(gt: dict, iou_type: str, k: int) -> _Loaded:
         with contextlib.redirect_stdout(io.StringIO()):
             coco_gt = COCO(engine_gt)
     except (ValueError, TypeError) as exc:
-        raise FlyposeError(f"ground truth: {exc}; run 'flypose-data validate' on it") from None
+        raise FlyposeError(f"{source}: the ground truth: {exc}; run 'flypose-data validate' on it") from None
     del engine_gt
     n = len(anns)
     id_zero = any(a["id"] == 0 for a in anns)
@@ -622,7 +623,7 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
     image_ids = {im["id"] for im in gt_data["images"]}
     # One side at a time in Python: the engine and a few columns keep what is needed afterwards,
     # so the ground truth's dicts are gone before the results' are read (most of the memory).
-    loaded = _load_gt(gt_data, iou_type, n_kpts)
+    loaded = _load_gt(gt_data, iou_type, n_kpts, gt_src)
     del gt_data
     dets = check_results(_load(results, "results"), image_ids, all_cat_ids, iou_type, n_kpts, res_src,
                          owned=isinstance(results, (str, Path)), keep=None if cat is None else {cat["id"]},

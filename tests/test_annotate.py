@@ -325,7 +325,7 @@ def test_files_of_another_set_are_refused(run, example, tmp_path, built_sample):
     run("validate", built_sample / "train.json", "--json", tmp_path / "f.json")
     res = run("annotate", "tasks", example / "annotations.json", "--images-root", example / "images", "--findings",
               tmp_path / "f.json", "--priority", "findings", "-o", tmp_path / "t.json")
-    assert res.exit_code == 2 and "another set" in res.output
+    assert res.exit_code == 2 and "made from 'train.json'" in res.output and "--allow-other-set" in res.output
     assert not (tmp_path / "t.json").exists()
 
 

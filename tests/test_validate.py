@@ -118,7 +118,7 @@ def test_cli_exit_codes_json_and_fix(tmp_path):
     res = runner.invoke(main, ["validate", str(p), "--json", str(tmp_path / "f.json"), "--fix", str(tmp_path / "fixed.json")])
     assert res.exit_code == 1, res.output
     out = json.loads((tmp_path / "f.json").read_text())
-    assert set(out) == {"findings", "counts"}
+    assert set(out) == {"findings", "counts", "set"}  # set: which file the findings are about (core.identity)
     assert {"code", "severity", "image_id", "annotation_id", "message"} == set(out["findings"][0])
     assert out["counts"]["kpt.num_keypoints"] == 1 and out["counts"]["box.outside_image"] == 1
     assert "num_keypoints recomputed x1" in res.output and "boxes clipped to the image x1" in res.output
