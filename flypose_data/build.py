@@ -417,7 +417,9 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
         written = counts_out[name]["annotations"]
         # a training set's repeats copy kept objects; copies are no new reads
         output_ledgers[name] = {**total.to_dict(), "written": written,
-                                "repeat_copies": written - total.kept - total.ignored}
+                                "repeat_copies": written - total.kept - total.ignored,
+                                "repeated_images": len({im["file_name"] for im in set_images[name]
+                                                        if im["attributes"].get("repeat_index", 0)})}
     manifest = {
         "recipe": recipe.name,
         "recipe_file": str(recipe.path),

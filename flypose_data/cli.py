@@ -183,7 +183,8 @@ def build_cmd(recipe, out_dir, link, copy, hash_images, strict, quiet):
     for key, led in result.ledgers.items():
         why = ", ".join([*(f"{r} {n}" for r, n in led["ignored_by_reason"].items() if r != "dont_care_in_source"),
                          *(f"dropped {r} {n}" for r, n in led["dropped_by_reason"].items())])
-        repeats = f", {led['repeat_copies']} repeat copies" if led.get("repeat_copies") else ""
+        repeats = (f"; 'repeat' copied {led['repeat_copies']} annotation(s) of {led.get('repeated_images', '?')} "
+                   "image(s)" if led.get("repeat_copies") else "")
         click.echo(f"  {key:<24} {led['read']:>6} = {led['kept']} + {led['ignored']} + {led['dropped']}"
                    f"{f'  ({why})' if why else ''}; images {led['images_kept']} of {led['images_read']}{repeats}")
     click.echo(f"converted {len(result.converted)} source split(s), reused {len(result.reused)}; "

@@ -251,9 +251,14 @@ def render_set(data: PersonSet | str | Path, out_dir: str | Path, *, images_root
         written.append(write_png(out_dir / "grid.png", grid(tiles, columns=4)))
         return written
 
-    def write(item: Overlay) -> Path:
+    digits = len(str(len(items)))
+
+    def write(rank_item: tuple[int, Overlay]) -> Path:
+        rank, item = rank_item
         rel = safe_relative(unique.images[item.row].file_name) or f"image_{unique.images[item.row].id}"
+        if sort != "id":  # the order is the point: it is kept on disk, as the rank before the name
+            rel = f"{rank:0{digits}d}_{str(rel).replace('/', '__')}"
         return write_png(out_dir / f"{rel}.png", one(item))
 
-    written.extend(thread_map(write, items, progress, "render", workers))
+    written.extend(thread_map(write, list(enumerate(items, start=1)), progress, "render", workers))
     return written

@@ -53,16 +53,17 @@ image_side = st.integers(min_value=1, max_value=2000)
 @given(x=finite, y=finite, w=side, h=side, iw=image_side, ih=image_side)
 def test_clip_property(x, y, w, h, iw, ih):
     out, changed = g.clip_xywh([x, y, w, h], iw, ih)
-    inside = x >= 0 and y >= 0 and x + w <= iw and y + h <= ih
+    e = g.EDGE_ROUNDING  # an edge within float rounding of the border is on it (kept, not marked)
+    inside = x >= -e and y >= -e and x + w <= iw + e and y + h <= ih + e
     if inside:
         # bit-identical, never marked
         assert out[0].tolist() == [x, y, w, h] and not changed[0]
     else:
         cx, cy, cw, ch = out[0].tolist()
         assert changed[0]
-        assert cx >= 0 and cy >= 0
+        assert cx >= -e and cy >= -e  # a side on the border within rounding is kept as it is
         if cw > 0 and ch > 0:
-            assert cx + cw <= iw * (1 + 1e-12) and cy + ch <= ih * (1 + 1e-12)
+            assert cx + cw <= iw * (1 + 1e-12) + e and cy + ch <= ih * (1 + 1e-12) + e
 
 
 def test_clip_table():
@@ -425,3 +426,21 @@ def test_large_json_array_errors_still_name_the_position(monkeypatch):
         fio.loads_json(text.encode(), "r.json")
     with pytest.raises(FlyposeError, match="not valid JSON"):
         fio.loads_json(text.replace("NaN", "0.5").encode()[:-40], "r.json")
+
+
+def test_an_edge_within_float_rounding_of_the_border_is_not_a_crossing():
+    """YOLO's normalised values put a box edge at 720 up to the last bit (2 of 695 real Manipal-UAV
+    boxes): that box is on the border, kept bit for bit and not marked clipped."""
+    from flypose_data.core.geometry import clip_xywh
+
+    found = 0
+    for cy in np.round(np.arange(0.5, 1.0, 0.0001), 4).tolist():  # cy and h as a YOLO file writes them
+        h = round((1.0 - cy) * 2, 4)
+        y, hh = (cy - h / 2) * 720, h * 720  # the converter's scaling
+        if y + hh != 720 and abs(y + hh - 720) < 1e-9:
+            out, changed = clip_xywh([[10.0, y, 5.0, hh]], 1280, 720)
+            assert not changed[0] and out[0].tolist() == [10.0, y, 5.0, hh]
+            found += 1
+    assert found > 0  # the rounding case really occurs
+    out, changed = clip_xywh([[10.0, 700.0, 5.0, 20.001]], 1280, 720)  # a real crossing still clips
+    assert changed[0] and out[0, 3] == pytest.approx(20.0)

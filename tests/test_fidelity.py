@@ -233,7 +233,7 @@ def test_the_manifest_and_the_build_print_the_filter_ledger(tmp_path):
 
     res = CliRunner().invoke(main, ["build", str(sample_recipe()), "-o", str(tmp_path / "out")])
     assert res.exit_code == 0, res.output
-    assert "visdrone:train" in res.output and "(min_box_side 2)" in res.output and "repeat copies" in res.output
+    assert "visdrone:train" in res.output and "(min_box_side 2)" in res.output and "'repeat' copied" in res.output
     manifest = json.loads((tmp_path / "out/manifest.json").read_text())
     vd = manifest["sources"]["visdrone"]["splits"]["train"]["ledger"]
     assert vd["read"] == vd["kept"] + vd["ignored"] + vd["dropped"] and vd["ignored_by_reason"]["min_box_side"] == 2

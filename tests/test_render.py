@@ -87,6 +87,12 @@ def test_render_is_deterministic_filtered_sorted_and_has_a_grid(sample, tmp_path
     assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]
     items, _ = plan(PersonSet.from_coco(sample / "test-aerial.json"), results, sort="errors")
     assert [it.errors for it in items] == sorted((it.errors for it in items), reverse=True) and items[0].errors > 0
+    # the order is kept on disk: the rank before the name, so a file browser lists the worst first
+    on_disk = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert on_disk == [p.name for p in a]
+    assert [int(n.split("_", 1)[0]) for n in on_disk] == list(range(1, len(a) + 1))
+    first = PersonSet.from_coco(sample / "test-aerial.json").images[items[0].row].file_name.replace("/", "__")
+    assert on_disk[0].split("_", 1)[1] == f"{first}.png"
     high = render_set(sample / "test-aerial.json", tmp_path / "c", where=["altitude_m>15", "source=seadronessee"])
     expected = [im for im in gt["images"] if im["attributes"]["source"] == "seadronessee"
                 and (im["attributes"].get("altitude_m") or 0) > 15]

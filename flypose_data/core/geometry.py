@@ -16,6 +16,7 @@ import numpy as np
 from .keypoints import NUM_KEYPOINTS
 
 AREA_RULE = "area = w * h of the box after clipping to the image (no masks)"
+EDGE_ROUNDING = 1e-9  # px: how far past an image edge a box side may be and still count as on it
 
 # Size ranges by box side sqrt(w*h) in px (lower bound inclusive, upper exclusive). Area ranges,
 # as pycocotools uses them, are these squared. COCO's ranges, then TinyPerson's absolute sizes.
@@ -72,8 +73,10 @@ def clip_xywh(boxes: Sequence | np.ndarray, width, height) -> tuple[np.ndarray, 
     iw = np.broadcast_to(np.asarray(width, np.float64), x.shape)
     ih = np.broadcast_to(np.asarray(height, np.float64), x.shape)
     x1, y1 = x + w, y + h
-    cross_x = (x < 0) | (x1 > iw)
-    cross_y = (y < 0) | (y1 > ih)
+    # an edge within float rounding of the border (y + h == 720 up to the last bit, from normalised
+    # YOLO values) is on it, not across it: such a box is left as it is and not marked
+    cross_x = (x < -EDGE_ROUNDING) | (x1 > iw + EDGE_ROUNDING)
+    cross_y = (y < -EDGE_ROUNDING) | (y1 > ih + EDGE_ROUNDING)
     x0c, y0c = np.clip(x, 0.0, iw), np.clip(y, 0.0, ih)
     nx = np.where(cross_x, x0c, x)
     ny = np.where(cross_y, y0c, y)
