@@ -615,13 +615,10 @@ def release_verify_cmd(path):
 def release_diff_cmd(old, new, json_path):
     """Images and annotations added, removed and changed between two releases."""
     from .io import write_json
-    from .release import diff_releases
+    from .release import diff_releases, format_diff
 
     d = diff_releases(old, new)
-    for key, items in d.items():
-        click.echo(f"{key:<22} {len(items)}")
-        for item in items[:10]:
-            click.echo(f"    {item}")
+    click.echo(format_diff(d))
     if json_path:
         write_json(json_path, d, indent=True)
 

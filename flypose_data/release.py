@@ -28,6 +28,7 @@ import numpy as np
 from . import __version__
 from .core.built_set import ImageFolder, ImageLocator, require_images
 from .core.geometry import greedy_iou_pairs, num_keypoints
+from .core.records import annotation_changes
 from .core.keypoints import KEYPOINT_NAMES
 from .core.person_set import PersonSet, bin_label, coco_document
 from .errors import CorruptRelease, FlyposeError, extra_hint
@@ -692,7 +693,31 @@ def diff_releases(old: str | Path, new: str | Path) -> dict[str, Any]:
         for i, j in pairs:
             o, n = olds[i], news[j]
             if (o["bbox"], o.get("keypoints"), o["iscrowd"]) != (n["bbox"], n.get("keypoints"), n["iscrowd"]):
-                out["annotations_changed"].append({"image": name, "old_id": o["id"], "new_id": n["id"]})
-        out["annotations_removed"] += [{"image": name, "old_id": olds[i]["id"]} for i in range(len(olds)) if i not in used_o]
-        out["annotations_added"] += [{"image": name, "new_id": news[j]["id"]} for j in range(len(news)) if j not in used_n]
+                what = annotation_changes(o, n) or [{"kind": "values_changed",
+                                                     "detail": "values differ by less than 0.01 px"}]
+                out["annotations_changed"].append({"image": name, "old_id": o["id"], "new_id": n["id"],
+                                                   "changes": what})
+        out["annotations_removed"] += [{"image": name, "old_id": olds[i]["id"], "bbox": olds[i]["bbox"]}
+                                       for i in range(len(olds)) if i not in used_o]
+        out["annotations_added"] += [{"image": name, "new_id": news[j]["id"], "bbox": news[j]["bbox"]}
+                                     for j in range(len(news)) if j not in used_n]
     return out
+
+
+def format_diff(d: dict[str, Any], limit: int = 20) -> str:
+    """`diff_releases`'s answer as a person reads it: the counts, then each change on one line."""
+    lines = [f"images: {len(d['images_added'])} added, {len(d['images_removed'])} removed, "
+             f"{len(d['images_changed'])} changed (pixels or attributes)",
+             f"annotations: {len(d['annotations_added'])} added, {len(d['annotations_removed'])} removed, "
+             f"{len(d['annotations_changed'])} changed (matched per image by IoU >= 0.5)"]
+    rows = ([f"  image added: {n}" for n in d["images_added"]] + [f"  image removed: {n}" for n in d["images_removed"]]
+            + [f"  image changed: {n}" for n in d["images_changed"]]
+            + [f"  {c['image']}: annotation {c['old_id']}"
+               + (f" (now {c['new_id']})" if c["new_id"] != c["old_id"] else "") + ": "
+               + "; ".join(x["detail"] for x in c["changes"]) for c in d["annotations_changed"]]
+            + [f"  {a['image']}: annotation {a['old_id']} removed (box {a['bbox']})" for a in d["annotations_removed"]]
+            + [f"  {a['image']}: annotation {a['new_id']} added (box {a['bbox']})" for a in d["annotations_added"]])
+    lines += rows[:limit]
+    if len(rows) > limit:
+        lines.append(f"  ... {len(rows) - limit} more (--json writes every one)")
+    return "\n".join(lines)

@@ -143,7 +143,11 @@ def test_diff_two_versions(fixture, tmp_path):
                                                 if a["image_id"] == 104)
     assert len(d["annotations_changed"]) == 1 and d["annotations_added"] == []
     res = CliRunner().invoke(main, ["release", "diff", str(old), str(new.folder)])
-    assert res.exit_code == 0 and "images_removed         1" in res.output
+    assert res.exit_code == 0 and "images: 0 added, 1 removed" in res.output, res.output
+    changed = d["annotations_changed"][0]
+    assert {c["kind"] for c in changed["changes"]} >= {"box_moved"}
+    line = next(x for x in res.output.splitlines() if f"annotation {changed['old_id']}" in x)
+    assert "box x" in line and "{" not in line  # what changed, as a person reads it: no raw dicts
 
 
 def test_repo_release_metadata_is_valid():

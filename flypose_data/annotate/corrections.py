@@ -19,10 +19,10 @@ import numpy as np
 
 from ..core import PersonSet
 from ..core.geometry import greedy_iou_pairs
-from ..core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS
+from ..core.records import annotation_changes
+from ..core.keypoints import NUM_KEYPOINTS
 from .labelstudio import PX_DECIMALS, UNTOUCHED_PX, RegionPerson, TaskOutcome, provenance
 
-MOVED_PX = 0.01  # a box edge or point that moved less than this is not reported as moved
 
 
 @dataclass
@@ -122,29 +122,6 @@ def apply_corrections(base: PersonSet, outcomes: Sequence[TaskOutcome],
 # ---------------------------------------------------------------- the change log
 
 
-def _person_changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[dict[str, Any]]:
-    out = []
-    if int(old.get("iscrowd", 0)) != int(new.get("iscrowd", 0)):
-        out.append({"kind": "dont_care_changed", "detail": f"iscrowd {old.get('iscrowd', 0)} -> {new.get('iscrowd', 0)}"})
-    d = np.abs(np.asarray(old["bbox"], np.float64) - np.asarray(new["bbox"], np.float64))
-    if d.max() > MOVED_PX:
-        out.append({"kind": "box_moved", "detail": "box " + ", ".join(
-            f"{k} {a:g} -> {b:g}" for k, a, b, dk in zip("xywh", old["bbox"], new["bbox"], d) if dk > MOVED_PX)})
-    ko = np.asarray(old.get("keypoints") or [0] * 51, np.float64).reshape(NUM_KEYPOINTS, 3)
-    kn = np.asarray(new.get("keypoints") or [0] * 51, np.float64).reshape(NUM_KEYPOINTS, 3)
-    both = (ko[:, 2] > 0) & (kn[:, 2] > 0)
-    dist = np.hypot(*(ko[:, :2] - kn[:, :2]).T)
-    moved = np.flatnonzero(both & (dist > MOVED_PX))
-    if len(moved):
-        out.append({"kind": "keypoints_moved", "keypoints": [KEYPOINT_NAMES[j] for j in moved],
-                    "detail": ", ".join(f"{KEYPOINT_NAMES[j]} {dist[j]:.2f} px" for j in moved)})
-    flipped = np.flatnonzero(ko[:, 2] != kn[:, 2])
-    if len(flipped):
-        out.append({"kind": "visibility_changed", "keypoints": [KEYPOINT_NAMES[j] for j in flipped],
-                    "detail": ", ".join(f"{KEYPOINT_NAMES[j]} v={int(ko[j, 2])} -> {int(kn[j, 2])}" for j in flipped)})
-    return out
-
-
 KINDS = ("added", "removed", "box_moved", "keypoints_moved", "visibility_changed", "dont_care_changed")
 
 
@@ -169,7 +146,7 @@ def change_log(base: PersonSet, corrected: Corrected, *, export: str = "", base_
             if olds[i] is news[j]:  # the base record itself: nothing changed
                 summary["unchanged"] += 1
                 continue
-            found = _person_changes(olds[i], news[j])
+            found = annotation_changes(olds[i], news[j])
             summary["unchanged"] += not found
             changes += [{"annotation_id": news[j]["id"], "old_id": olds[i]["id"], **c} for c in found]
         matched_o, matched_n = {i for i, _ in pairs}, {j for _, j in pairs}

@@ -7,7 +7,11 @@ Shared by the `PersonSet` loader (which refuses the first bad record by its JSON
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
+
+import numpy as np
+
+from .keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS
 
 INT64 = (-(2 ** 63), 2 ** 63)
 
@@ -108,3 +112,32 @@ def category_problem(c: Any) -> str | None:
             type(e) is list and len(e) == 2 and all(is_int(v) for v in e) for e in sk)):
         return "skeleton: expected a list of [i, j] keypoint index pairs"
     return None
+
+
+MOVED_PX = 0.01  # a box edge or point that moved less than this is not reported as moved
+
+
+def annotation_changes(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """What differs between two records of one person, as a person reads it: don't-care flag, box
+    sides, keypoints moved (px), visibility flags (the change log of `annotate` and `release diff`)."""
+    out = []
+    if int(old.get("iscrowd", 0)) != int(new.get("iscrowd", 0)):
+        out.append({"kind": "dont_care_changed", "detail": f"iscrowd {old.get('iscrowd', 0)} -> {new.get('iscrowd', 0)}"})
+    d = np.abs(np.asarray(old["bbox"], np.float64) - np.asarray(new["bbox"], np.float64))
+    if d.max() > MOVED_PX:
+        out.append({"kind": "box_moved", "detail": "box " + ", ".join(
+            f"{k} {a:g} -> {b:g}" for k, a, b, dk in zip("xywh", old["bbox"], new["bbox"], d) if dk > MOVED_PX)})
+    ko = np.asarray(old.get("keypoints") or [0] * 51, np.float64).reshape(NUM_KEYPOINTS, 3)
+    kn = np.asarray(new.get("keypoints") or [0] * 51, np.float64).reshape(NUM_KEYPOINTS, 3)
+    both = (ko[:, 2] > 0) & (kn[:, 2] > 0)
+    dist = np.hypot(*(ko[:, :2] - kn[:, :2]).T)
+    moved = np.flatnonzero(both & (dist > MOVED_PX))
+    if len(moved):
+        out.append({"kind": "keypoints_moved", "keypoints": [KEYPOINT_NAMES[j] for j in moved],
+                    "detail": "keypoints moved: " + ", ".join(f"{KEYPOINT_NAMES[j]} {dist[j]:.2f} px" for j in moved)})
+    flipped = np.flatnonzero(ko[:, 2] != kn[:, 2])
+    if len(flipped):
+        out.append({"kind": "visibility_changed", "keypoints": [KEYPOINT_NAMES[j] for j in flipped],
+                    "detail": "visibility: " + ", ".join(f"{KEYPOINT_NAMES[j]} v={int(ko[j, 2])} -> {int(kn[j, 2])}"
+                                                          for j in flipped)})
+    return out
