@@ -259,3 +259,20 @@ def test_help_and_hints_say_what_the_readme_says():
     assert "default split" not in res.output and "--split" in res.output
     for extra in ("train", "predict"):
         assert f"pip install '.[{extra}]'" in readme and f"pip install '.[{extra}]'" in extra_hint(extra)
+
+
+@pytest.mark.parametrize("where", ["image", "annotation"])
+def test_ids_past_64_bits_are_refused_as_the_readme_says(tmp_path, where):
+    big = "18446744073709551617"
+    image_id = big if where == "image" else "7"
+    ann_id = big if where == "annotation" else "1"
+    write_image(tmp_path / "images/a.jpg", 20, 20)
+    (tmp_path / "ann.json").write_text(
+        f'{{"images": [{{"id": {image_id}, "file_name": "a.jpg", "width": 20, "height": 20}}], '
+        f'"annotations": [{{"id": {ann_id}, "image_id": {image_id}, "category_id": 1, "bbox": [1, 1, 5, 5]}}], '
+        '"categories": [{"id": 1, "name": "person"}]}')
+    res = CliRunner().invoke(main, ["convert", "generic", "--format", "coco", "--person-class", "person",
+                                    str(tmp_path / "ann.json"), "--images-root", str(tmp_path / "images"),
+                                    "-o", str(tmp_path / "out.json")])
+    assert res.exit_code == 2 and "ann.json" in res.output and "64 bits" in res.output
+    assert not (tmp_path / "out.json").exists()

@@ -72,7 +72,9 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
             ledger.image_problem(rel, "invalid_image_record", f"images[{n}] has no id")
             continue
         bad_id = id_problem("id", img["id"])
-        if bad_id:  # ids past 2^64 come out of the parser as floats: two would collapse into one
+        if bad_id and _unkeepable(img["id"]):  # past 2^64 the parser gives floats: ids would collapse
+            raise FlyposeError(f"{ann_path}: images[{n}].{bad_id} (every id must fit 64 bits)")
+        if bad_id:
             ledger.image_problem(rel, "invalid_image_record", f"images[{n}].{bad_id}")
             continue
         file_name = img.get("file_name", img.get("filename"))
@@ -97,6 +99,8 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
             ledger.drop(rel, "invalid_annotation", source_id=f"annotations[{n}]")
             continue
         aid = ann.get("id", f"annotations[{n}]")
+        if "id" in ann and id_problem("id", aid) and _unkeepable(aid):
+            raise FlyposeError(f"{ann_path}: annotations[{n}].{id_problem('id', aid)} (every id must fit 64 bits)")
         if "id" in ann and id_problem("id", aid):
             ledger.drop(rel, "invalid_annotation", source_id=f"annotations[{n}]",
                         detail=id_problem("id", aid))
@@ -143,3 +147,10 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
             label=categories[cat], bbox=tuple(map(float, bbox)), source_id=aid,
             fields=fields, keypoints=list(map(float, kpts)) if kpts is not None else None))
     yield from images.values()
+
+
+def _unkeepable(v: object) -> bool:
+    """An id no JSON reader keeps exactly: an integer past 64 bits, or the float a parser made of one."""
+    if type(v) is int:
+        return not -(2 ** 63) <= v < 2 ** 63
+    return type(v) is float and abs(v) >= 2 ** 53
