@@ -587,9 +587,12 @@ def release_build_cmd(release_yaml, annotations, images_dir, dist):
     for w in built.warnings:
         click.echo(f"warning: {w}", err=True)
     s = built.stats
+    left = len(built.released.findings) if built.released is not None else len(built.report.findings)
+    fixed = (f"; the input had {len(built.report.findings)}, the build repaired "
+             + ", ".join(f"{code} x{n}" for code, n in sorted(built.fixed.items()))) if built.fixed else ""
     click.echo(f"{built.folder}: {s['images']} images, {s['persons']} persons, altitude "
                f"{s['altitude_m']['min']:g}-{s['altitude_m']['max']:g} m "
-               f"({len(built.report.findings)} validation warning(s))")
+               f"({left} validation warning(s) in the released file{fixed})")
     click.echo(f"zip {built.zip_path}")
 
 

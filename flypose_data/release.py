@@ -370,6 +370,8 @@ class BuiltRelease:
     stats: dict[str, Any]
     report: Report
     warnings: list[str] = field(default_factory=list)
+    released: Report | None = None          # validate's report on the released annotations.json
+    fixed: dict[str, int] = field(default_factory=dict)  # finding code -> how many the build repaired
 
 
 def build_release(release_yaml: str | Path, annotations: str | Path, images_dir: str | Path | None,
@@ -397,6 +399,11 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
         raise FlyposeError(f"{annotations}: validation found {report.errors} error(s); the release is blocked.\n"
                            + format_report(report))
     normal = normalise(PersonSet.from_coco(coco), meta)
+    # the released file is validated too: normalising repairs some findings (area = w*h, ...), and a
+    # person reads which ones, not two counts that disagree
+    released = validate(normal, Report("annotations.json"), images=locator)
+    fixed = {code: n - released.counts.get(code, 0) for code, n in report.counts.items()
+             if n > released.counts.get(code, 0)}
     stats = release_stats(normal)
     expected = meta.data.get("expected", {})
     for key in ("images", "persons"):
@@ -437,7 +444,8 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
         fault_point()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    return BuiltRelease(folder=folder, zip_path=zip_path, stats=stats, report=report, warnings=warnings)
+    return BuiltRelease(folder=folder, zip_path=zip_path, stats=stats, report=report, warnings=warnings,
+                        released=released, fixed=fixed)
 
 
 def _finish_interrupted_release(dist: Path, name: str) -> None:

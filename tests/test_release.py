@@ -306,3 +306,18 @@ def test_non_finite_altitude_is_refused(fixture, altitude):
     csv_path.write_text("\n".join(lines) + "\n")
     with pytest.raises(FlyposeError, match=rf"images\.csv line 2: altitude_m '{altitude}' is not a finite number"):
         load_release(fixture["release"])
+
+
+def test_build_says_which_findings_it_repaired_and_counts_what_validate_counts(fixture, tmp_path):
+    coco = json.loads(fixture["annotations"].read_text())
+    coco["annotations"][0]["area"] = coco["annotations"][0]["area"] * 3  # the build writes area = w*h
+    fixture["annotations"].write_text(json.dumps(coco))
+    res = CliRunner().invoke(main, ["release", "build", str(fixture["release"]), "--annotations",
+                                    str(fixture["annotations"]), "--images", str(fixture["images"]),
+                                    "-o", str(tmp_path / "dist")])
+    assert res.exit_code == 0, res.output
+    assert "the build repaired box.area_mismatch x1" in res.output
+    folder = next(p for p in (tmp_path / "dist").iterdir() if p.is_dir())
+    check = CliRunner().invoke(main, ["validate", str(folder / "annotations.json")])
+    left = int(check.output.split(" error(s), ")[1].split(" warning")[0])
+    assert f"({left} validation warning(s) in the released file" in res.output
