@@ -465,14 +465,16 @@ def export_group() -> None:
 @click.option("--dont-care", type=click.Choice(["fill", "list"]), default="fill", show_default=True,
               help="fill: don't-care regions filled in copies of their images; list: listed in dont_care.json.")
 @click.option("--copy", is_flag=True, help="Copy the images instead of linking them.")
+@click.option("--val", "val_set", type=click.Path(path_type=Path), help="A set to validate on: val.txt, data.yaml's val.")
 @click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
-def export_yolo_cmd(dataset, images_root, dont_care, copy, output):
-    """images/ (links), labels/ (class 0, normalised cx cy w h), images.txt, data.yaml."""
+def export_yolo_cmd(dataset, images_root, dont_care, copy, val_set, output):
+    """images/ (links), labels/ (class 0, normalised cx cy w h), images.txt, val.txt, data.yaml."""
     from .export import export_yolo
     from .io import check_outputs
 
-    check_outputs({"-o": output}, {"DATASET": dataset})
-    click.echo(export_yolo(dataset, output, images_root=images_root, dont_care=dont_care, copy=copy).summary())
+    check_outputs({"-o": output}, {"DATASET": dataset, "--val": val_set})
+    click.echo(export_yolo(dataset, output, images_root=images_root, dont_care=dont_care, copy=copy, val=val_set,
+                           val_images_root=images_root).summary())
 
 
 def _config_export(name: str, what: str, help_text: str):

@@ -34,12 +34,16 @@ class ExportResult:
     dont_care_images: int     # images that have one
     mode: str
     listed: int = 0           # lines of images.txt: repeat copies count again
+    val_images: int = 0       # lines of val.txt
+    has_val: bool = False
 
     def summary(self) -> str:
         how = "filled in copies of their images" if self.mode == "fill" else "listed in dont_care.json"
         repeats = f" ({self.listed} in images.txt with repeats)" if self.listed != self.images else ""
+        val = (f"; val.txt: {self.val_images} images" if self.has_val else
+               "; no --val given: data.yaml's val is the training list (give --val SET.json)")
         return (f"{self.folder}: {self.images} images{repeats}, {self.persons} persons; {self.dont_care} don't-care region(s) "
-                f"in {self.dont_care_images} image(s) {how} (YOLO has no ignore regions)")
+                f"in {self.dont_care_images} image(s) {how} (YOLO has no ignore regions){val}")
 
 
 def flat_name(file_name: str) -> str:
@@ -60,29 +64,55 @@ def _link(src: Path, dst: Path) -> None:
 
 
 def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, images_root: str | Path | None = None,
-                dont_care: str = "fill", copy: bool = False) -> ExportResult:
-    """images/ (links, or filled copies), labels/ (`0 cx cy w h` normalised), images.txt (every image,
-    repeats included), data.yaml, export.json."""
-    import cv2
-
+                dont_care: str = "fill", copy: bool = False, val: "BuiltSet | PersonSet | str | Path | None" = None,
+                val_images_root: str | Path | None = None) -> ExportResult:
+    """images/ (links, or filled copies), labels/ (`0 cx cy w h` normalised), images.txt (every
+    training image, repeats included), val.txt (the `val` set's images, when given), data.yaml,
+    export.json. Without `val`, data.yaml's `val` is the training list (Ultralytics needs one),
+    and the result says so."""
     if dont_care not in DONT_CARE_EXPORT:
         raise FlyposeError(f"--dont-care {dont_care!r}: choose one of {', '.join(DONT_CARE_EXPORT)}")
-    persons, images = load_with_images(data, images_root)
     out = Path(out)
-    rows = persons.by_image()
     names: dict[str, dict[str, Any]] = {}
     listed: dict[str, list[list[float]]] = {}
-    n_persons = n_regions = n_region_images = 0
-    listing: list[str] = []  # every image, a training set's repeated copies as often as they repeat
+    train = _write_yolo_split(data, images_root, out, dont_care, copy, names, listed)
+    lists = {"images.txt": train["listing"]}
+    if val is not None:
+        lists["val.txt"] = _write_yolo_split(val, val_images_root, out, dont_care, copy, names, listed)["listing"]
+    for name, listing in lists.items():
+        atomic_write_bytes(out / name, ("\n".join(listing) + "\n").encode())
+    atomic_write_bytes(out / "data.yaml", _yaml({"path": str(out.resolve()), "train": "images.txt",
+                                                 "val": "val.txt" if val is not None else "images.txt",
+                                                 "nc": 1, "names": {0: "person"}}))
+    write_json(out / "export.json", {"format": "yolo", "dont_care": dont_care, "images": names}, indent=True)
+    if dont_care == "list":
+        write_json(out / "dont_care.json", listed, indent=True)
+    return ExportResult(out, train["images"], train["persons"], train["regions"], train["region_images"], dont_care,
+                        len(train["listing"]), val_images=len(lists.get("val.txt", [])), has_val=val is not None)
+
+
+def _write_yolo_split(data: Any, images_root: str | Path | None, out: Path, dont_care: str, copy: bool,
+                      names: dict[str, dict[str, Any]], listed: dict[str, list[list[float]]]) -> dict[str, Any]:
+    """One set's labels and images into `out` (shared by train and val); its image list and counts."""
+    import cv2
+
+    persons, images = load_with_images(data, images_root)
+    rows = persons.by_image()
+    n_persons = n_regions = n_region_images = n_images = 0
+    order: list[str] = []  # every image, a training set's repeated copies as often as they repeat
     written: dict[str, str] = {}  # flat name -> the file written (a filled copy is a PNG)
     for im in persons.image_records:
         flat = flat_name(im["file_name"])
-        listing.append(flat)
+        order.append(flat)
+        if flat in written:
+            continue  # a repeat copy of an image already written (build's 'repeat')
         if flat in names:
-            if names[flat]["file_name"] == im["file_name"]:
-                continue  # a repeat copy of an image already written (build's 'repeat')
-            raise FlyposeError(f"{im['file_name']!r} and {names[flat]['file_name']!r} flatten to the same name {flat!r}")
+            if names[flat]["file_name"] != im["file_name"]:
+                raise FlyposeError(f"{im['file_name']!r} and {names[flat]['file_name']!r} flatten to the same name {flat!r}")
+            written[flat] = names[flat].get("written", flat)  # in both sets: written once
+            continue
         names[flat] = {"file_name": im["file_name"], "image_id": im["id"]}
+        n_images += 1
         w, h = im.get("width"), im.get("height")
         if not w or not h:
             raise FlyposeError(f"image {im['id']} ({im['file_name']}): no width/height; YOLO labels are normalised "
@@ -127,14 +157,8 @@ def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, i
                 atomic_write_bytes(dst, src.read_bytes())
             else:
                 _link(src, out / "images" / flat)
-    listing = [f"./images/{written[flat]}" for flat in listing]
-    atomic_write_bytes(out / "images.txt", ("\n".join(listing) + "\n").encode())
-    atomic_write_bytes(out / "data.yaml", _yaml({"path": str(out.resolve()), "train": "images.txt",
-                                                 "val": "images.txt", "nc": 1, "names": {0: "person"}}))
-    write_json(out / "export.json", {"format": "yolo", "dont_care": dont_care, "images": names}, indent=True)
-    if dont_care == "list":
-        write_json(out / "dont_care.json", listed, indent=True)
-    return ExportResult(out, len(names), n_persons, n_regions, n_region_images, dont_care, len(listing))
+    return {"listing": [f"./images/{written[flat]}" for flat in order], "images": n_images, "persons": n_persons,
+            "regions": n_regions, "region_images": n_region_images}
 
 
 def image_folder(built: BuiltSet, out: Path) -> Path:

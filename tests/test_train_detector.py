@@ -375,3 +375,19 @@ def test_detector_checkpoint_carries_an_rtdetr_image_processor_at_its_training_s
 
     found = pipeline("object-detection", model=str(last), threshold=0.0)(Image.fromarray(np.full((240, 320, 3), 90, np.uint8)))
     assert found and {f["label"] for f in found} == {"person"} and all(f["box"]["xmax"] <= 330 for f in found)
+
+
+def test_export_yolo_val_is_its_own_list_and_its_absence_is_said(sample, tmp_path):
+    out = tmp_path / "y"
+    res = CliRunner().invoke(main, ["export", "yolo", str(sample / "train.json"), "--val", str(sample / "test-aerial.json"),
+                                    "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    data = yaml.safe_load((out / "data.yaml").read_text())
+    assert data["train"] == "images.txt" and data["val"] == "val.txt"
+    val = (out / "val.txt").read_text().split()
+    aerial = json.loads((sample / "test-aerial.json").read_text())
+    assert len(val) == len(aerial["images"]) and all((out / p).is_file() for p in val)
+    assert set(val).isdisjoint((out / "images.txt").read_text().split())
+    assert all((out / "labels" / f"{Path(p).stem}.txt").is_file() for p in val)
+    res = CliRunner().invoke(main, ["export", "yolo", str(sample / "train.json"), "-o", str(tmp_path / "n")])
+    assert res.exit_code == 0 and "no --val given: data.yaml's val is the training list" in res.output
