@@ -187,7 +187,7 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         rel = safe_relative(image.file_name)
         if rel is None:
             ledger.image_problem(image.annotation_file, "unsafe_file_name",
-                                 f"{image.file_name!r} is absolute or climbs out with '..'; refused")
+                                 f"{image.file_name!r} is absolute, climbs out with '..' or holds a NUL byte; refused")
             _drop_all(ledger, image, "unsafe_file_name")
             continue
         if rel in by_name:

@@ -211,7 +211,7 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
         if keep is not None and r.get("category_id", 1) not in keep and r.get("category_id", 1) in cat_ids:
             left_out += 1
             continue
-        if r.get("image_id") not in image_ids:
+        if not isinstance(r.get("image_id"), (int, float, str)) or r.get("image_id") not in image_ids:
             raise FlyposeError(f"{where}: image_id {shown(r.get('image_id'))} is not in the ground truth; "
                                "results must use the ground truth's image ids")
         if r.get("category_id", 1) not in cat_ids:

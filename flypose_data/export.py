@@ -129,7 +129,7 @@ def _write_yolo_split(data: Any, images_root: str | Path | None, out: Path, dont
         atomic_write_bytes(out / "labels" / f"{Path(flat).stem}.txt", ("\n".join(lines) + "\n" if lines else "").encode())
         src = images.path(im["file_name"])
         if src is None:
-            raise FlyposeError(f"image {im['file_name']!r} is absolute or climbs out; refused")
+            raise FlyposeError(f"image {im['file_name']!r} is absolute, climbs out or holds a NUL byte; refused")
         if regions:
             n_regions += len(regions)
             n_region_images += 1

@@ -11,9 +11,10 @@ import imagesize
 
 
 def safe_relative(file_name: str) -> str | None:
-    """The POSIX relative form of `file_name`, or None if it is absolute or climbs out with '..'."""
+    """The POSIX relative form of `file_name`, or None if it is absolute, climbs out with '..', or
+    holds a NUL byte (no file system names one; the OS call would raise)."""
     name = file_name.replace("\\", "/")
-    if not name or name.startswith("/") or (len(name) > 1 and name[1] == ":"):
+    if not name or "\x00" in name or name.startswith("/") or (len(name) > 1 and name[1] == ":"):
         return None
     parts = PurePosixPath(name).parts
     if any(p == ".." for p in parts):

@@ -528,7 +528,7 @@ def _extract_checked(zf: zipfile.ZipFile, path: Path, root: Path) -> Path:
     for info in infos:
         name = info.filename
         if safe_relative(name) != name.rstrip("/") or "\\" in name:
-            raise FlyposeError(f"{path}: entry {name!r} is absolute or climbs out with '..'; refused")
+            raise FlyposeError(f"{path}: entry {name!r} is absolute, climbs out with '..' or holds a NUL byte; refused")
         if stat.S_ISLNK(info.external_attr >> 16):
             raise FlyposeError(f"{path}: entry {name!r} is a symlink; refused")
         if not (root / name).resolve().is_relative_to(root):

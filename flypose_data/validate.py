@@ -357,7 +357,7 @@ def _check_image_files(persons: PersonSet, images: ImageLocator, report: Report)
     for im in persons.image_records:
         path = images.path(im["file_name"])
         if path is None:
-            report.add("image.missing", f"file_name {im['file_name']!r} is absolute or climbs out with '..'",
+            report.add("image.missing", f"file_name {im['file_name']!r} is absolute, climbs out with '..' or holds a NUL byte",
                        image_id=im["id"])
             continue
         if not path.is_file():

@@ -276,3 +276,37 @@ def test_ids_past_64_bits_are_refused_as_the_readme_says(tmp_path, where):
                                     "-o", str(tmp_path / "out.json")])
     assert res.exit_code == 2 and "ann.json" in res.output and "64 bits" in res.output
     assert not (tmp_path / "out.json").exists()
+
+
+@pytest.mark.parametrize("image_id", [[1], {"a": 1}])
+def test_a_list_or_object_as_image_id_is_a_drop_not_a_traceback(tmp_path, image_id):
+    write_image(tmp_path / "images/a.jpg", 20, 20)
+    doc = {"images": [{"id": 1, "file_name": "a.jpg", "width": 20, "height": 20}],
+           "annotations": [{"id": 1, "image_id": image_id, "category_id": 1, "bbox": [1, 1, 5, 5]}],
+           "categories": [{"id": 1, "name": "person"}]}
+    (tmp_path / "a.json").write_text(json.dumps(doc))
+    res = CliRunner().invoke(main, ["convert", "generic", "--format", "coco", "--person-class", "person",
+                                    str(tmp_path / "a.json"), "--images-root", str(tmp_path / "images"),
+                                    "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 0 and res.exception is None and "annotation_without_image" in res.output
+    gt = {**doc, "annotations": [{**doc["annotations"][0], "image_id": 1, "area": 25, "iscrowd": 0}]}
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "r.json").write_text(json.dumps([{"image_id": image_id, "category_id": 1, "bbox": [1, 1, 5, 5],
+                                                  "score": 0.5}]))
+    res = CliRunner().invoke(main, ["eval", str(tmp_path / "gt.json"), str(tmp_path / "r.json")])
+    assert res.exit_code == 2 and "r.json" in res.output and "is not in the ground truth" in res.output
+
+
+def test_a_nul_byte_in_a_file_name_is_refused_by_name(tmp_path):
+    write_image(tmp_path / "images/a.jpg", 20, 20)
+    doc = {"images": [{"id": 1, "file_name": "a\u0000.jpg", "width": 20, "height": 20}], "annotations": [],
+           "categories": [{"id": 1, "name": "person"}]}
+    (tmp_path / "n.json").write_text(json.dumps(doc))
+    res = CliRunner().invoke(main, ["convert", "generic", "--format", "coco", "--person-class", "person",
+                                    str(tmp_path / "n.json"), "--images-root", str(tmp_path / "images"),
+                                    "--verify-images", "-o", str(tmp_path / "o.json")])
+    assert res.exit_code == 0 and res.exception is None and "1 image problem(s)" in res.output
+    problems = json.loads((tmp_path / "o.report.json").read_text())["image_problems"]
+    assert "NUL byte" in json.dumps(problems)
+    res = CliRunner().invoke(main, ["validate", str(tmp_path / "n.json"), "--images-root", str(tmp_path / "images")])
+    assert res.exit_code == 1 and "NUL byte" in res.output

@@ -1,7 +1,7 @@
 """Where the images of a COCO file lie: a plain folder, or a build output read through its manifest.
 
 Both answer the same two questions, so every command that reads images takes either:
-`path(file_name)` (None for a name that is absolute or climbs out with '..') and `allows(path)`
+`path(file_name)` (None for a name that is absolute, climbs out with '..' or holds a NUL byte) and `allows(path)`
 (the file, symlinks resolved, lies inside a root the user or the manifest named).
 """
 
@@ -172,7 +172,7 @@ def read_image(images: ImageLocator, file_name: str):
 
     path = images.path(file_name)
     if path is None:
-        raise FlyposeError(f"image {file_name!r} is absolute or climbs out of {images.describe()}; refused")
+        raise FlyposeError(f"image {file_name!r} is absolute, climbs out of {images.describe()} or holds a NUL byte; refused")
     if path.exists() and not images.allows(path):
         raise FlyposeError(f"{path} resolves outside {images.describe()}; refused")
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)

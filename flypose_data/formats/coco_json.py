@@ -110,7 +110,8 @@ def _read_file(ann_path: Path, ledger: Ledger) -> Iterator[SourceImage]:
                         detail="an earlier annotation has the same id; ids must be unique")
             continue
         seen_ids.add(aid)
-        image = images.get(ann.get("image_id"))
+        iid = ann.get("image_id")
+        image = images.get(iid) if isinstance(iid, (int, float, str)) else None  # a list or object: no image
         if image is None:
             ledger.drop(rel, "annotation_without_image", source_id=aid,
                         detail=f"image_id {shown(ann.get('image_id'))} is not in images[]")
