@@ -96,6 +96,10 @@ def load_release(path: str | Path) -> ReleaseMeta:
             if missing:
                 raise FlyposeError(f"{csv_path}: missing column(s) {', '.join(missing)}")
             for line, row in enumerate(reader, start=2):
+                missing_cells = [k for k in ("file_name", *ATTRIBUTE_FIELDS) if row.get(k) is None]
+                if missing_cells:  # a short row: csv gives None for the cells it lacks
+                    raise FlyposeError(f"{csv_path} line {line}: no {', '.join(missing_cells)} cell; every row needs "
+                                       "file_name, " + ", ".join(ATTRIBUTE_FIELDS))
                 name = row["file_name"]
                 if name in attributes:
                     raise FlyposeError(f"{csv_path} line {line}: {name!r} is listed twice")
@@ -560,7 +564,12 @@ def _read_sums(folder: Path, problems: list[str]) -> dict[str, str]:
     if not sums.is_file():
         problems.append("SHA256SUMS is missing")
         return listed
-    for n, line in enumerate(read_text(sums, lenient=False).splitlines(), start=1):
+    try:
+        text = read_text(sums, lenient=False)
+    except FlyposeError as exc:  # bytes that are not UTF-8: a damaged release (exit 1), not unusable input
+        problems.append(f"SHA256SUMS is damaged: {str(exc).split(': ', 1)[1]}")
+        return listed
+    for n, line in enumerate(text.splitlines(), start=1):
         digest, _, name = line.partition("  ")
         if safe_relative(name) != name:
             problems.append(f"SHA256SUMS line {n}: unsafe path {name!r}")

@@ -321,3 +321,23 @@ def test_build_says_which_findings_it_repaired_and_counts_what_validate_counts(f
     check = CliRunner().invoke(main, ["validate", str(folder / "annotations.json")])
     left = int(check.output.split(" error(s), ")[1].split(" warning")[0])
     assert f"({left} validation warning(s) in the released file" in res.output
+
+
+def test_a_short_images_csv_row_and_a_non_utf8_sha256sums_are_said_as_such(fixture, tmp_path):
+    meta = yaml.safe_load(fixture["release"].read_text())
+    csv_path = fixture["release"].parent / meta["images_file"]
+    rows = csv_path.read_text().splitlines()
+    rows[1] = ",".join(rows[1].split(",")[:-1])  # the altitude_m cell left out
+    csv_path.write_text("\n".join(rows) + "\n")
+    res = CliRunner().invoke(main, ["release", "build", str(fixture["release"]), "--annotations",
+                                    str(fixture["annotations"]), "--images", str(fixture["images"]), "-o", str(tmp_path / "d")])
+    assert res.exit_code == 2 and "line 2: no altitude_m cell" in res.output, res.output
+    assert isinstance(res.exception, SystemExit)  # one line, not a TypeError
+
+
+def test_release_verify_of_a_non_utf8_sha256sums_is_a_damaged_release(fixture, tmp_path):
+    built = build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")
+    sums = built.folder / "SHA256SUMS"
+    sums.write_bytes(sums.read_bytes() + b"\xff\xfe  junk\n")
+    res = CliRunner().invoke(main, ["release", "verify", str(built.folder)])
+    assert res.exit_code == 1 and "SHA256SUMS is damaged" in res.output, res.output
