@@ -100,8 +100,10 @@ def run_suite(path: str | Path) -> EvalTable:
             stats, images, with_persons, source = (saved["stats"], saved["images"], saved.get("images_with_persons"),
                                                    s["from"])
         else:
+            line = yaml_line(path, ["max_dets"])
             result = evaluate(files["gt"], files["results"], iou_type, max_dets=data.get("max_dets"),
-                              area_ranges=data.get("area_ranges"), category=data.get("category"))
+                              area_ranges=data.get("area_ranges"), category=data.get("category"),
+                              max_dets_label=f"{path}{f' line {line}' if line else ''}: max_dets")
             stats, images, with_persons, source = result.stats, result.images, result.images_with_persons, "evaluated"
         if "weight" in s:
             weight = float(s["weight"])

@@ -248,8 +248,9 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
 MAX_CAP = 1_000_000
 
 
-def parse_max_dets(value: str | Sequence[int] | None, gt: dict, iou_type: str) -> list[int]:
-    """'1,10,100' or 'auto' (the cap covers the most persons in one image) or None (defaults)."""
+def parse_max_dets(value: str | Sequence[int] | None, gt: dict, iou_type: str, label: str = "--max-dets") -> list[int]:
+    """'1,10,100' or 'auto' (the cap covers the most persons in one image) or None (defaults).
+    Errors name the value as `label` (the CLI option, or an eval suite's `max_dets` key)."""
     default = [1, 10, 100] if iou_type == "bbox" else [20]
     if value is None:
         return default
@@ -264,15 +265,17 @@ def parse_max_dets(value: str | Sequence[int] | None, gt: dict, iou_type: str) -
         try:
             caps = [int(v) for v in value.split(",") if v.strip()]
         except ValueError:
-            raise FlyposeError(f"--max-dets {value!r}: expected comma-separated integers or 'auto'") from None
+            raise FlyposeError(f"{label} {value!r}: expected comma-separated integers or 'auto'") from None
+    elif isinstance(value, (list, tuple)) and all(type(v) is int for v in value):
+        caps = list(value)
     else:
-        caps = [int(v) for v in value]
+        raise FlyposeError(f"{label} {value!r}: expected comma-separated integers, a list of them, or 'auto'")
     if not caps or any(c < 1 for c in caps):
-        raise FlyposeError(f"--max-dets {value!r}: caps must be positive integers")
+        raise FlyposeError(f"{label} {value!r}: caps must be positive integers")
     if any(c > MAX_CAP for c in caps):  # the engine's counters are 32-bit; no image holds that many
-        raise FlyposeError(f"--max-dets {value!r}: a cap must be at most {MAX_CAP:,}")
+        raise FlyposeError(f"{label} {value!r}: a cap must be at most {MAX_CAP:,}")
     if iou_type == "bbox" and len(caps) != 3:
-        raise FlyposeError(f"--max-dets {value!r}: box evaluation takes three caps (AR is reported at each)")
+        raise FlyposeError(f"{label} {value!r}: box evaluation takes three caps (AR is reported at each)")
     return sorted(caps)
 
 
@@ -604,7 +607,8 @@ class _Inputs:
     category: dict | None
 
 
-def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, category: Any) -> _Inputs:
+def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, category: Any,
+            max_dets_label: str = "--max-dets") -> _Inputs:
     """Ground truth and results checked, filtered to the category and loaded into the engine."""
     if iou_type not in ("bbox", "keypoints"):
         raise FlyposeError(f"--type {iou_type!r}: choose bbox or keypoints")
@@ -618,7 +622,7 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
     if not gt_data["images"]:
         raise FlyposeError(f"{gt_src}: the ground truth has no images")
     n_kpts = len(gt_data["categories"][0].get("keypoints") or KEYPOINT_NAMES)
-    caps = parse_max_dets(max_dets, gt_data, iou_type)
+    caps = parse_max_dets(max_dets, gt_data, iou_type, max_dets_label)
     kpt_sigmas = parse_sigmas(sigmas, n_kpts) if iou_type == "keypoints" else None
     image_ids = {im["id"] for im in gt_data["images"]}
     # One side at a time in Python: the engine and a few columns keep what is needed afterwards,
@@ -638,13 +642,13 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
 def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bbox", *,
              max_dets: str | Sequence[int] | None = None, area_ranges: str | dict | None = None,
              sigmas: str | Sequence[float] | None = None, by: str | None = None,
-             category: str | int | None = None) -> EvalResult:
+             category: str | int | None = None, max_dets_label: str = "--max-dets") -> EvalResult:
     """Evaluate `results` against `gt` as pycocotools does (see the module notes for the extras).
 
     `category`: 'person' by name by default, a name or an id, or 'all' (pycocotools' mean over
-    every category)."""
+    every category). `max_dets_label` names `max_dets` in errors (an eval suite's key)."""
     ranges = parse_area_ranges(area_ranges, iou_type)
-    inp = _inputs(gt, results, iou_type, max_dets, sigmas, category)
+    inp = _inputs(gt, results, iou_type, max_dets, sigmas, category, max_dets_label)
     loaded, caps, kpt_sigmas = inp.loaded, inp.caps, inp.sigmas
     result = _evaluate_once(loaded, iou_type, caps, ranges, kpt_sigmas, None, inp.warnings)
     result.category = "all" if inp.category is None else inp.category.get("name")

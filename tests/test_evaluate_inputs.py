@@ -199,3 +199,15 @@ def test_the_shipped_table2_suite_is_valid():
     names = [s["name"] for s in data["sets"]]
     assert len(names) == 5 and names[0].startswith("COCO-Person") and data["sets"][0]["average"] is False
     assert all(s.get("average", True) for s in data["sets"][1:])
+
+
+@pytest.mark.parametrize("caps", ["1,x", ["a"], [0, 1, 2]])
+def test_a_suites_bad_max_dets_is_named_as_the_suite_names_it(tmp_path, caps):
+    gt = person_set(4, 5.0, seed=1)
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    (tmp_path / "r.json").write_text(json.dumps(detections(gt, seed=1)))
+    suite = {"name": "T", "type": "bbox", "max_dets": caps, "sets": [{"name": "A", "gt": "gt.json", "results": "r.json"}]}
+    (tmp_path / "suite.yaml").write_text(yaml.safe_dump(suite))
+    res = CliRunner().invoke(main, ["eval-table", str(tmp_path / "suite.yaml")])
+    assert res.exit_code == 2 and "suite.yaml" in res.output and ": max_dets" in res.output, res.output
+    assert "--max-dets" not in res.output and "Traceback" not in res.output
