@@ -18,7 +18,7 @@ from . import __version__
 from .convert import convert, resolve_layout, write_result
 from .core.built_set import BUILD_JOURNAL, BuiltSet, merged_image_path
 from .core.person_set import PersonSet, coco_document
-from .errors import FlyposeError
+from .errors import FlyposeError, shown
 from .io import (
     atomic_write_bytes,
     dumps_json,
@@ -49,6 +49,7 @@ class BuildResult:
     ledgers: dict[str, dict] = field(default_factory=dict)    # 'source:split' and output name -> filter ledger
     reused: list[str] = field(default_factory=list)
     converted: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)            # what the build repaired on its way (cache index)
 
     def load_set(self, name: str) -> dict:
         """The merged COCO dict of one output set, read back from its file."""
@@ -89,15 +90,29 @@ def _fingerprint(spec: SourceSpec, split: SplitSpec, layout: SourceLayout) -> st
     return h.hexdigest()
 
 
-def _read_index(index_path: Path) -> dict:
-    """The conversion cache index; an unreadable one is rebuilt (every source converts again)."""
+def _read_index(index_path: Path, notes: list[str]) -> dict:
+    """The conversion cache index; an unreadable one, or an entry of the wrong shape, is rebuilt
+    (those sources convert again), and `notes` says so."""
     if not index_path.exists():
         return {}
     try:
         index = read_json(index_path)
-    except FlyposeError:
+    except FlyposeError as exc:
+        notes.append(f"{index_path}: unreadable ({exc}); every source converts again")
         return {}
-    return index if isinstance(index, dict) else {}
+    if not isinstance(index, dict):
+        notes.append(f"{index_path}: not an object of entries (found {type(index).__name__}); every source "
+                     "converts again")
+        return {}
+    for key in list(index):
+        entry = index[key]
+        well_formed = isinstance(entry, dict) and (entry.get("pending") is True or (
+            isinstance(entry.get("sha256"), str) and isinstance(entry.get("fingerprint"), str)
+            and isinstance(entry.get("summary", {}), dict)))
+        if not well_formed:
+            notes.append(f"{index_path}: entry {key!r} is not a cache entry ({shown(entry)}); {key} converts again")
+            del index[key]
+    return index
 
 
 def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict, index_path: Path,
@@ -346,7 +361,8 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
     recipe = load_recipe(recipe_path)
     finish_interrupted_build(out_dir)
     index_path = out_dir / "converted" / "index.json"
-    index = _read_index(index_path)
+    notes: list[str] = []
+    index = _read_index(index_path, notes)
 
     uses = Counter(ref for o in recipe.outputs.values() for ref in o.include)
     converted: dict[tuple[str, str], PersonSet] = {}
@@ -459,7 +475,7 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
                        stats={n: rows[:-1] for n, rows in stats.items()}, summaries=summaries,
                        ledgers={**{f"{s}:{p}": led.to_dict() for (s, p), led in sorted(ledgers.items())},
                                 **output_ledgers},
-                       reused=reused, converted=fresh)
+                       reused=reused, converted=fresh, notes=notes)
 
 
 def materialise_images(images_dir: Path, set_images: dict[str, list[dict]], roots: dict[str, dict[str, Path]],

@@ -166,6 +166,7 @@ def build_cmd(recipe, out_dir, link, copy, hash_images, strict, quiet):
 
     result = build(recipe, out_dir, link=link, copy=copy, hash_images=hash_images, strict=strict,
                    progress=not quiet and sys.stderr.isatty())
+    _warn(result.notes)  # even with --quiet: a repaired cache is said
     if quiet:
         return
     for name, rows in result.stats.items():

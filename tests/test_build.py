@@ -244,3 +244,15 @@ def test_stats_cli(sample_build, tmp_path):
         assert sum(r[k] for k in r if k.startswith("size_")) == r["persons"]
     assert (tmp_path / "s.csv").read_text().splitlines()[0].startswith("source,images,persons")
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("index", [{"visdrone:train": 7}, [], "x"])
+def test_a_damaged_cache_index_is_rebuilt_and_said(tmp_path, index):
+    out = tmp_path / "b"
+    build(REPO / "recipes/sample.yaml", out)
+    first = (out / "train.json").read_bytes()
+    (out / "converted/index.json").write_text(json.dumps(index))
+    res = CliRunner().invoke(main, ["build", str(REPO / "recipes/sample.yaml"), "-o", str(out), "--quiet"])
+    assert res.exit_code == 0 and res.exception is None, res.output
+    assert "warning:" in res.output and "converts again" in res.output
+    assert (out / "train.json").read_bytes() == first
