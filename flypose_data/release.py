@@ -424,28 +424,38 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
     template = read_text(template_path, lenient=False) if template_path.is_file() else "# $name v$version\n"
     dist.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{meta.folder}.", dir=dist))
+    stage = tmp / meta.folder
+    current = stage  # the file being written, named if the write fails (a full disk, a size limit)
     try:
-        stage = tmp / meta.folder
         (stage / "images").mkdir(parents=True)
         files = {"annotations.json": dumps_json(normal, indent=True), **record_tables(normal)}
         for name, data in files.items():
-            (stage / name).write_bytes(data)
+            current = stage / name
+            current.write_bytes(data)
         for rel, src in sorted(sources.items()):
-            dst = stage / "images" / rel
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(src, dst)
-        (stage / "LICENSE").write_text(_licence_text(meta), encoding="utf-8")
-        (stage / "DATASHEET.md").write_text(datasheet(meta, stats, template), encoding="utf-8")
+            current = stage / "images" / rel
+            current.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src, current)
+        for name, text in (("LICENSE", _licence_text(meta)), ("DATASHEET.md", datasheet(meta, stats, template))):
+            current = stage / name
+            current.write_text(text, encoding="utf-8")
         exts = {Path(n).suffix.lower() for n in sources}
-        (stage / "croissant.json").write_bytes(dumps_json(croissant(meta, files, exts), indent=True))
-        (stage / "SHA256SUMS").write_bytes(_checksums(stage))
+        current = stage / "croissant.json"
+        current.write_bytes(dumps_json(croissant(meta, files, exts), indent=True))
+        current = stage / "SHA256SUMS"
+        current.write_bytes(_checksums(stage))
         fault_point()
-        _zip_folder(stage, tmp / f"{meta.folder}.zip")
+        current = tmp / f"{meta.folder}.zip"
+        _zip_folder(stage, current)
         # the two moves that publish: a kill between them is finished by _finish_interrupted_release
         stage.rename(folder)
         fault_point()
         (tmp / f"{meta.folder}.zip").rename(zip_path)
         fault_point()
+    except OSError as exc:
+        name = current.name if current.parent in (stage, tmp) else f"images/{current.relative_to(stage / 'images')}"
+        raise FlyposeError(f"{folder.parent}: could not write {name} of the release ({exc.strerror or exc}); nothing "
+                           "was published (free some space, or raise the file size limit, and run again)") from None
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return BuiltRelease(folder=folder, zip_path=zip_path, stats=stats, report=report, warnings=warnings,

@@ -153,3 +153,23 @@ def test_a_failing_write_names_the_file_and_leaves_nothing(tmp_path):
     assert target.read_text() == "previous"
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
 
+
+
+def test_release_build_under_a_file_size_limit_names_the_file_and_publishes_nothing(tmp_path):
+    fx = make_fixture(tmp_path / "src")
+    code = (
+        "import resource, signal, sys\n"
+        "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"  # EFBIG as an error, not the signal that kills
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (2048, 2048))\n"
+        "from flypose_data.cli import main\n"
+        "sys.argv = ['flypose-data', 'release', 'build', sys.argv[1], '--annotations', sys.argv[2], '--images',"
+        " sys.argv[3], '-o', sys.argv[4]]\n"
+        "main()\n"
+    )
+    dist = tmp_path / "dist"
+    res = subprocess.run([sys.executable, "-c", code, str(fx["release"]), str(fx["annotations"]), str(fx["images"]),
+                          str(dist)], capture_output=True, text=True)
+    assert res.returncode == 2, res.stderr
+    assert "Traceback" not in res.stderr and "could not write" in res.stderr and "File too large" in res.stderr
+    assert "annotations.json" in res.stderr or "images/" in res.stderr  # the file is named
+    assert not dist.exists() or [p for p in dist.iterdir()] == []  # nothing published, no temp folder left
