@@ -42,6 +42,8 @@ def main(ctx: click.Context, debug: bool) -> None:
     """flypose-data: aerial person detection and pose datasets in one COCO person format."""
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
+    if debug:  # libraries' own messages (FiftyOne's) are shown only then
+        os.environ["FLYPOSE_DATA_DEBUG"] = "1"
 
 
 _ALLOW_OTHER_SET = click.option("--allow-other-set", is_flag=True,
@@ -360,8 +362,9 @@ def inspect_cmd(data, set_name, images_root, results, findings, name, threshold,
         line += f"; {ds.count(field)} predictions (tp {ev.get('tp', 0)}, fp {ev.get('fp', 0)}, fn {int(ds.sum('eval_fn'))})"
     click.echo(line)
     if launch:
-        click.echo(f"App at http://127.0.0.1:{port}/ (Ctrl-C to stop)")
-        launch_app(ds, port=port)
+        debug = bool(click.get_current_context().find_root().obj.get("debug"))
+        launch_app(ds, port=port, quiet=not debug,
+                   on_ready=lambda url: click.echo(f"App at {url} (Ctrl-C to stop)"))
 
 
 @main.command("render")

@@ -66,6 +66,12 @@ def prepare_environment() -> None:
 
 def import_fiftyone():
     prepare_environment()
+    if not os.environ.get("FLYPOSE_DATA_DEBUG"):
+        import logging
+
+        # FiftyOne's service check warns about other users' processes ("Process N ... did not
+        # respond") on every start: noise for this command's user; --debug shows it
+        logging.getLogger("fiftyone.core.service").setLevel(logging.ERROR)
     try:
         import fiftyone as fo
     except ImportError:
@@ -363,12 +369,40 @@ def _predictions(dataset, results: list[dict], matching, sample_of_image: dict[i
     return out
 
 
-def launch(dataset, port: int = 5151, wait: bool = True):
-    """Serve the App for `dataset` on 127.0.0.1 only; returns the session."""
+APP_START_S = 180  # the App's server can take a minute to answer on 2 cores
+
+
+def launch(dataset, port: int = 5151, wait: bool = True, on_ready=None, quiet: bool = True):
+    """Serve the App for `dataset` on 127.0.0.1 only; `on_ready(url)` is called once the port
+    answers (not before: the App's server starts a minute after launch_app returns). With `quiet`,
+    FiftyOne's own messages (remote-session and port-forwarding advice, "could not connect
+    session" while its server starts) stay off the terminal. Returns the session."""
+    import contextlib
+    import io
+    import logging
+    import time
+    import urllib.request
+
     fo = import_fiftyone()
     session = None
+    url = f"http://127.0.0.1:{port}/"
     try:
-        session = fo.launch_app(dataset, address="127.0.0.1", port=port, remote=True, auto=False)
+        if quiet:
+            logging.getLogger("fiftyone").setLevel(logging.ERROR)
+        with contextlib.redirect_stdout(io.StringIO()) if quiet else contextlib.nullcontext():
+            session = fo.launch_app(dataset, address="127.0.0.1", port=port, remote=True, auto=False)
+        deadline = time.monotonic() + APP_START_S
+        while True:
+            try:
+                urllib.request.urlopen(url, timeout=2).close()
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise FlyposeError(f"{url}: the FiftyOne App did not answer within {APP_START_S} s; run with "
+                                       "--debug to see FiftyOne's own messages") from None
+                time.sleep(0.5)
+        if on_ready is not None:
+            on_ready(url)
         if wait:
             session.wait()
     except KeyboardInterrupt:  # Ctrl-C is how a user stops the App, whenever it comes: not an error

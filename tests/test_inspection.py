@@ -152,20 +152,22 @@ def test_inspect_cli_and_app_on_loopback(fo, sample, tmp_path):
         proc = subprocess.Popen([sys.executable, "-m", "flypose_data.cli", "inspect", str(sample / "test-pose.json"),
                                  "--name", name, "--launch", "--port", str(port)], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        said = []
         try:
-            page, deadline = None, time.time() + 120
-            while time.time() < deadline and proc.poll() is None:
-                try:
-                    page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=2).read()
+            for line in proc.stdout:  # the URL is said when the App serves, not before
+                said.append(line)
+                if line.startswith("App at "):
                     break
-                except OSError:
-                    time.sleep(1)
-            assert page is not None and b"<html" in page.lower(), proc.stdout.read() if proc.poll() is not None else ""
+            assert said and said[-1].startswith(f"App at http://127.0.0.1:{port}/"), "".join(said)
+            page = urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5).read()  # at once
+            assert b"<html" in page.lower()
         finally:
             proc.send_signal(signal.SIGINT)
             out, _ = proc.communicate(timeout=60)
-        assert f"App at http://127.0.0.1:{port}/" in out
+        out = "".join(said) + out
         assert proc.returncode == 0, out
+        # FiftyOne's own advice and retries stay off the terminal without --debug
+        assert "Could not connect session" not in out and "ssh" not in out and "did not respond" not in out, out
     finally:
         if fo.dataset_exists(name):
             fo.delete_dataset(name)
