@@ -338,7 +338,8 @@ def _data_arg(data: Path, set_name: str | None):
 @click.option("--images-root", type=click.Path(path_type=Path), help="Image folder (not needed for a built set).")
 @click.option("--results", type=click.Path(path_type=Path), help="COCO results to add as predictions, matched TP/FP/FN.")
 @click.option("--findings", type=click.Path(path_type=Path), help="A 'validate --json' output: findings become tags.")
-@click.option("--name", help="FiftyOne dataset name (default flypose-<file stem>); an existing one is replaced.")
+@click.option("--name", help="FiftyOne dataset name (default flypose-<build>-<set> for a built set, else "
+                             "flypose-<file stem>); an existing one is replaced.")
 @click.option("--threshold", default=0.5, show_default=True, help="IoU (boxes) or OKS (keypoints) of a match.")
 @click.option("--launch", is_flag=True, help="Serve the FiftyOne App on 127.0.0.1 and wait (Ctrl-C stops).")
 @click.option("--port", default=5151, show_default=True)

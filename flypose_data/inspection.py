@@ -249,10 +249,17 @@ def _object_id():
 
 
 def _default_name(data: Any) -> str:
+    """flypose-<build>-<set> for a built set, however it is named (a BuiltSet, or its file: the CLI
+    and Python give the same name), else flypose-<file stem>."""
+    from .core.built_set import MANIFEST
+
     if isinstance(data, BuiltSet):
         return f"flypose-{data.out_dir.name}-{data.name}"
     if isinstance(data, (str, Path)):
-        return f"flypose-{Path(data).stem}"
+        path = Path(data)
+        if (path.parent / MANIFEST).is_file():
+            return f"flypose-{path.parent.name}-{path.stem}"
+        return f"flypose-{path.stem}"
     return "flypose-set"
 
 

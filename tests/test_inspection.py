@@ -235,3 +235,12 @@ def test_inspect_refuses_findings_of_another_set_before_touching_an_existing_dat
                                     "--name", dataset_name])
     assert res.exit_code == 2 and "made from 'train.json'" in res.output, res.output
     assert fo.dataset_exists(dataset_name) and len(fo.load_dataset(dataset_name)) > 0  # untouched
+
+
+def test_python_and_the_cli_name_a_built_sets_dataset_alike(fo, sample):
+    """README: `to_fiftyone("build/sample/train.json")` and `inspect build/sample --set train` open
+    the same dataset."""
+    from flypose_data.inspection import _default_name
+
+    assert _default_name(sample / "test-pose.json") == _default_name(BuiltSet(sample, "test-pose")) \
+        == f"flypose-{sample.name}-test-pose"
