@@ -100,6 +100,7 @@ def run_suite(path: str | Path) -> EvalTable:
             stats, images, with_persons, source = (saved["stats"], saved["images"], saved.get("images_with_persons"),
                                                    s["from"])
         else:
+            _results_of_this_set(files["gt"], files["results"])
             line = yaml_line(path, ["max_dets"])
             result = evaluate(files["gt"], files["results"], iou_type, max_dets=data.get("max_dets"),
                               area_ranges=data.get("area_ranges"), category=data.get("category"),
@@ -166,3 +167,14 @@ def format_csv(table: EvalTable) -> str:
     writer.writeheader()
     writer.writerows(records)
     return buf.getvalue()
+
+
+def _results_of_this_set(gt: Path, results: Path) -> None:
+    """A set's results must be about its ground truth (core.identity): ids of another set collide."""
+    from .core import PersonSet
+    from .core.identity import check_results
+    from .io import read_json
+
+    found = read_json(results)
+    if isinstance(found, list):  # a wrong shape is the evaluator's to name
+        check_results(found, PersonSet.from_coco(gt), results)

@@ -211,3 +211,17 @@ def test_a_suites_bad_max_dets_is_named_as_the_suite_names_it(tmp_path, caps):
     res = CliRunner().invoke(main, ["eval-table", str(tmp_path / "suite.yaml")])
     assert res.exit_code == 2 and "suite.yaml" in res.output and ": max_dets" in res.output, res.output
     assert "--max-dets" not in res.output and "Traceback" not in res.output
+
+
+def test_a_suite_refuses_results_predicted_on_another_set(tmp_path):
+    a, b = person_set(4, 5.0, seed=1), person_set(4, 5.0, seed=2)
+    for im in b["images"]:
+        im["file_name"] = "other/" + im["file_name"]
+    (tmp_path / "a.json").write_text(json.dumps(a))
+    (tmp_path / "r.json").write_text(json.dumps(detections(b, seed=1)))
+    (tmp_path / "r.frames.json").write_text(json.dumps({"source": "b.json", "frames": [
+        {"id": im["id"], "file_name": im["file_name"]} for im in b["images"]]}))
+    suite = {"name": "T", "type": "bbox", "sets": [{"name": "A", "gt": "a.json", "results": "r.json"}]}
+    (tmp_path / "suite.yaml").write_text(yaml.safe_dump(suite))
+    res = CliRunner().invoke(main, ["eval-table", str(tmp_path / "suite.yaml")])
+    assert res.exit_code == 2 and "r.json" in res.output and "a.json" in res.output, res.output
