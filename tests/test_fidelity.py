@@ -82,10 +82,9 @@ def test_ids_beyond_64_bits_are_refused_not_collapsed(tmp_path, big):
     src = coco_file(tmp_path / "b.json", [(big, "a.jpg", 50, 50), (big + 1, "b.jpg", 50, 50)], anns, [(1, "person")])
     for name in ("a.jpg", "b.jpg"):
         write_image(tmp_path / name, 50, 50)
-    result = convert(load_card("coco_person"), src, split="val2017")
-    problems = [p for p in result.ledger.image_problems if p["reason"] == "invalid_image_record"]
-    assert len(problems) == 2 and "renumber the ids" in problems[0]["detail"]
-    assert not [p for p in result.ledger.image_problems if p["reason"] == "duplicate_image_id"]
+    # refused as the README says (not dropped as image problems: a conversion of 0 images, exit 0)
+    with pytest.raises(FlyposeError, match=r"b\.json: images\[0\]\.id: .*renumber the ids"):
+        convert(load_card("coco_person"), src, split="val2017")
     with pytest.raises(FlyposeError, match=r"images\[0\]: id: .*renumber the ids"):
         PersonSet.from_coco(src)
 
