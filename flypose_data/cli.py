@@ -247,11 +247,7 @@ def eval_cmd(gt, results, iou_type, max_dets, area_ranges, sigmas, by, category,
                    category=category)
     click.echo(format_summary(res))
     if json_path:
-        from .core.identity import KEY, identity
-        from .core.person_set import PersonSet
-
-        gt_set = PersonSet.from_coco(gt)  # which set the stats are about (core.identity)
-        write_json(json_path, {**res.to_dict(), KEY: identity(gt_set.image_records, gt)}, indent=True)
+        write_json(json_path, res.to_dict(), indent=True)  # with `set`: which set the stats are about
         click.echo(f"json {json_path}")
     if plot_path:
         plot_pr(res, plot_path)
@@ -550,9 +546,7 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
         from .predict.models import resolve_setting
 
         convention, said = resolve_setting(pose_path, "convention", convention, "udp", "--convention")
-        for warning in (resolve_setting(pose_path, "padding", padding, None, "--padding")[1], said):
-            if warning:
-                click.echo(f"warning: {warning}", err=True)
+        _warn([w for w in (resolve_setting(pose_path, "padding", padding, None, "--padding")[1], said) if w])
     convention = convention or "udp"
     detector = load_detector(detector_path, det_size, device) if detector_path else None
     pose = load_pose(pose_path, device, padding=padding, flip_test=flip_test, batch=batch,
@@ -591,8 +585,7 @@ def release_build_cmd(release_yaml, annotations, images_dir, dist):
     from .release import build_release
 
     built = build_release(release_yaml, annotations, images_dir, dist)
-    for w in built.warnings:
-        click.echo(f"warning: {w}", err=True)
+    _warn(built.warnings)
     s = built.stats
     left = len(built.released.findings) if built.released is not None else len(built.report.findings)
     fixed = (f"; the input had {len(built.report.findings)}, the build repaired "

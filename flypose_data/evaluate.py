@@ -85,6 +85,7 @@ class EvalResult:
     recall_thresholds: np.ndarray | None = None
     category: str | None = None             # the evaluated category's name, or 'all'
     images_with_persons: int | None = None  # images with a non-crowd object of the category
+    about: dict[str, Any] | None = None     # the ground truth's identity (core.identity), as `set`
 
     def to_dict(self) -> dict[str, Any]:
         out = {
@@ -100,6 +101,8 @@ class EvalResult:
             out["per_keypoint"] = self.per_keypoint
         if self.by_source:
             out["by_source"] = self.by_source
+        if self.about is not None:
+            out["set"] = self.about
         return out
 
 
@@ -605,6 +608,7 @@ class _Inputs:
     sigmas: list[float] | None
     warnings: list[str]
     category: dict | None
+    about: dict[str, Any] | None = None
 
 
 def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, category: Any,
@@ -615,6 +619,9 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
     gt_src = str(gt) if isinstance(gt, (str, Path)) else "ground truth"
     res_src = str(results) if isinstance(results, (str, Path)) else "results"
     raw = _load(gt, "gt")
+    from .core.identity import identity
+
+    about = identity(raw["images"], gt_src)  # every image of the file, before the category filter
     cat = select_category(raw, category, gt_src)
     all_cat_ids = {c["id"] for c in raw.get("categories") or [{"id": 1}]}
     gt_data, warnings = prepare_gt(raw, gt_src, owned=isinstance(gt, (str, Path)), category=cat, iou_type=iou_type)
@@ -635,7 +642,7 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
     if not dets:
         warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)")
     _add_results(loaded, dets, iou_type, n_kpts, caps[-1], warnings)
-    return _Inputs(loaded, caps, kpt_sigmas, warnings, cat)
+    return _Inputs(loaded, caps, kpt_sigmas, warnings, cat, about)
 
 
 @gc_paused()
@@ -652,6 +659,7 @@ def evaluate(gt: dict | str | Path, results: list | str | Path, iou_type: str = 
     loaded, caps, kpt_sigmas = inp.loaded, inp.caps, inp.sigmas
     result = _evaluate_once(loaded, iou_type, caps, ranges, kpt_sigmas, None, inp.warnings)
     result.category = "all" if inp.category is None else inp.category.get("name")
+    result.about = inp.about
     if by:
         groups: dict[str, list[int]] = {}
         for im in loaded.images:

@@ -24,7 +24,8 @@ from ..core import PersonSet
 from ..core.geometry import greedy_iou_pairs
 from ..core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS, OKS_SIGMAS
 from ..errors import FlyposeError
-from .labelstudio import images_fingerprint, regions_to_persons
+from ..core.identity import images_fingerprint
+from .labelstudio import regions_to_persons
 
 MIN_PAIRS = 5
 
@@ -41,7 +42,7 @@ def agreement(tasks: Sequence[Mapping[str, Any]], base: PersonSet, source: str, 
     from .labelstudio import check_task_belongs
 
     ref = np.asarray(sigmas if sigmas is not None else OKS_SIGMAS, np.float64)
-    fingerprint = images_fingerprint(base)
+    fingerprint = images_fingerprint(base.image_records)
     names = {int(im["id"]): im["file_name"] for im in base.image_records}
     sizes = {int(im["id"]): (im["width"], im["height"]) for im in base.image_records}
     d2s2: list[list[float]] = [[] for _ in range(NUM_KEYPOINTS)]

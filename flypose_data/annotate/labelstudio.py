@@ -25,6 +25,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from ..core import PersonSet
+from ..core.identity import images_fingerprint
 from ..core.keypoints import KEYPOINT_NAMES, NUM_KEYPOINTS
 from ..errors import FlyposeError, shown
 from ..io import gc_paused, read_json
@@ -69,14 +70,6 @@ def label_config() -> str:
   </View>
 </View>
 """
-
-
-def images_fingerprint(persons: PersonSet) -> str:
-    """The set's identity as task data carries it (core.identity: the sha256 of its image ids and
-    names), so corrected annotations keep it and another set has another one."""
-    from ..core.identity import images_fingerprint as fingerprint
-
-    return fingerprint(persons.image_records)
 
 
 # ---------------------------------------------------------------- writing tasks
@@ -162,12 +155,16 @@ def image_url(path: str | os.PathLike, document_root: str | os.PathLike) -> str:
 @gc_paused()
 def make_tasks(persons: PersonSet, urls: Sequence[str], *, results: Sequence[Mapping[str, Any]] | None = None,
                model_version: str = "flypose-data", kpt_threshold: float = 0.2,
-               priority: Mapping[int, tuple[float, str]] | None = None) -> list[dict[str, Any]]:
+               priority: Mapping[int, tuple[float, str]] | None = None,
+               base_fingerprint: str | None = None) -> list[dict[str, Any]]:
     """One task per image of `persons` (urls[i] is images[i]'s URL). With `results` (COCO results,
     boxes or keypoints with per-point confidences), they are the task's `predictions`: points above
     `kpt_threshold` as `visible` with their score. Without, the set's own annotations are a
-    pre-filled annotation to correct. `priority` {image id: (score, reason)} goes into the data."""
-    base_name, fingerprint = Path(persons.source).name, images_fingerprint(persons)
+    pre-filled annotation to correct. `priority` {image id: (score, reason)} goes into the data.
+    `base_fingerprint`: the identity of the set the tasks are read back onto, where `persons` is a
+    part of it (default: `persons`' own)."""
+    base_name = Path(persons.source).name
+    fingerprint = base_fingerprint or images_fingerprint(persons.image_records)
     by_image = persons.by_image()
     by_result: dict[int, list[Mapping[str, Any]]] = {}
     for r in results or ():
@@ -366,7 +363,7 @@ def outside_box(person: RegionPerson, margin: float) -> list[str]:
 def task_outcomes(tasks: Iterable[Mapping[str, Any]], base: PersonSet, source: str,
                   margin: float = 0.1) -> list[TaskOutcome]:
     """Every task checked against `base` (all errors come before anything is written)."""
-    fingerprint = images_fingerprint(base)
+    fingerprint = images_fingerprint(base.image_records)
     names = {int(im["id"]): im["file_name"] for im in base.image_records}
     sizes = {int(im["id"]): (im.get("width"), im.get("height")) for im in base.image_records}
     out, seen = [], {}

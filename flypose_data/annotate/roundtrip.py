@@ -18,7 +18,8 @@ from ..core.built_set import load_with_images
 from ..errors import FlyposeError
 from ..io import check_outputs, gc_paused, read_json, write_json
 from .corrections import Corrected, apply_corrections, change_log
-from .labelstudio import TaskOutcome, image_url, images_fingerprint, make_tasks, task_outcomes
+from ..core.identity import images_fingerprint
+from .labelstudio import TaskOutcome, image_url, make_tasks, task_outcomes
 from .queue import check_results, priorities, queue_order, read_findings
 
 DOCUMENT_ROOT_ENV = "LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT"
@@ -112,13 +113,11 @@ def make_review_tasks(data: str | Path, *, images_root: str | Path | None = None
                                "give --images-root")
         urls.append(image_url(path, root))
     chosen.source = persons.source
+    # the identity is the whole base set's, not the subset's: pull reads back onto the base
     tasks = make_tasks(chosen, urls, results=res_list, model_version=model_version, kpt_threshold=kpt_threshold,
-                       priority=scores)
+                       priority=scores, base_fingerprint=images_fingerprint(persons.image_records))
     rank = {int(persons.image_ids[r]): k for k, r in enumerate(rows.tolist())}
     tasks.sort(key=lambda t: rank[t["data"]["flypose_image_id"]])
-    fingerprint = images_fingerprint(persons)
-    for t in tasks:  # the identity is the whole base set's, not the subset's: pull reads back onto the base
-        t["data"]["flypose_base_images_sha256"] = fingerprint
     return tasks
 
 
@@ -143,7 +142,7 @@ def corrections_of(outcomes: Sequence[TaskOutcome], persons: PersonSet, source: 
                    annotators: Callable[[Any], str] | None = None) -> tuple[Corrected, dict]:
     corrected = apply_corrections(persons, outcomes, **({"annotators": annotators} if annotators else {}))
     corrected.persons.source = str(source)
-    return corrected, change_log(persons, corrected, export=str(source), base_fingerprint=images_fingerprint(persons))
+    return corrected, change_log(persons, corrected, export=str(source), base_fingerprint=images_fingerprint(persons.image_records))
 
 
 def changes_path(output: str | Path) -> Path:
