@@ -680,10 +680,6 @@ def annotate_tasks_cmd(data, set_name, images_root, results, detector_path, pose
                                    "--findings": findings})
     prelabels = None
     if detector_path or pose_path:
-        from .train import require_train_extra
-
-        if (detector_path and detector_path.is_dir()) or (pose_path and pose_path.is_dir()):
-            require_train_extra()
         prelabels = predict_prelabels(source, detector_path, pose_path, images_root, det_threshold=det_threshold,
                                       kpt_threshold=kpt_threshold, with_flip_spread=priority == "uncertainty")
     said: list[str] = []
@@ -801,10 +797,6 @@ def annotate_serve_cmd(detector_path, pose_path, port, det_threshold, kpt_thresh
     from .predict.models import load_detector, load_pose
 
     root = resolve_root(document_root)
-    if detector_path.is_dir() or (pose_path and pose_path.is_dir()):
-        from .train import require_train_extra
-
-        require_train_extra()
     version = "flypose-data " + " + ".join(p.name for p in (detector_path, pose_path) if p)
     backend = Backend(load_detector(detector_path), load_pose(pose_path) if pose_path else None, root,
                       model_version=version, det_threshold=det_threshold, kpt_threshold=kpt_threshold)

@@ -241,8 +241,11 @@ def load_pose(path: str | Path, device: str = "cpu", padding: float | None = Non
 
 
 def _require_checkpoint(path: Path, kind: str, option: str) -> None:
+    """A checkpoint folder of `kind`, and torch and transformers to run it (one line if missing)."""
+    from ..train import require_train_extra
     from ..train.models import checkpoint_kind
 
     model_type = checkpoint_kind(path, option)
     if model_type != kind:
         raise FlyposeError(f"{option} {path}: a {model_type} checkpoint, {option} takes a {kind} one")
+    require_train_extra()
