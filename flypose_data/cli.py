@@ -400,10 +400,12 @@ def render_cmd(data, set_name, images_root, results, where, sort, n, as_grid, ou
 @_ALLOW_OTHER_SET
 def report_cmd(data, set_name, images_root, findings, eval_json, output, allow_other_set):
     """One self-contained HTML page: counts, per-source table, plots, visibility, findings, scores."""
+    from .io import check_outputs
     from .report import write_report
 
     target = _data_arg(data, set_name)
     target = target.file if hasattr(target, "file") else target
+    check_outputs({"-o": output}, {"DATA": target, "--findings": findings, "--eval": eval_json})
     said: list[str] = []
     written = write_report(target, output, images_root=images_root, findings=findings, eval_json=eval_json,
                            allow_other_set=allow_other_set, warnings=said)
@@ -425,7 +427,13 @@ def _train(kind: str, config: Path, resume: bool, eval_only: bool) -> None:
     else:
         from .train.pose import train_pose as run
     res = run(config, resume=resume, progress=sys.stderr.isatty(), eval_only=eval_only)
-    click.echo(f"trained {res.steps} steps over {res.epochs} epoch(s); log {res.log}")
+    if eval_only:
+        click.echo(f"scored the starting model; log {res.log}")
+    elif res.steps_this_run != res.steps:
+        click.echo(f"trained {res.steps_this_run} steps (the run is at step {res.steps}, {res.epochs} epoch(s) "
+                   f"complete); log {res.log}")
+    else:
+        click.echo(f"trained {res.steps} steps, {res.epochs} epoch(s) complete; log {res.log}")
     for t in res.tables:
         click.echo(f"table {t}")
     if res.best_score is not None and not eval_only:
@@ -501,7 +509,8 @@ export_group.command("mmpose-config")(_config_export(
 @export_group.command("onnx")
 @click.argument("checkpoint", type=click.Path(path_type=Path))
 @click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
-@click.option("--input-size", type=int, default=1280, show_default=True, help="Detector input side (the released one: 1280).")
+@click.option("--input-size", type=int, help="Detector input side, a multiple of 32 (default 1280, the released "
+                                             "model's); not for a pose checkpoint (256x192).")
 def export_onnx_cmd(checkpoint, output, input_size):
     """A detector or pose checkpoint as ONNX with the released FlyPose models' contract, checked with onnxruntime."""
     from .train import require_train_extra
@@ -521,27 +530,34 @@ def export_onnx_cmd(checkpoint, output, input_size):
 @click.option("-o", "--output", type=click.Path(path_type=Path), required=True, help="COCO results .json.")
 @click.option("--render", "render_out", type=click.Path(path_type=Path), help="Overlays: a folder of PNGs, or a video file for a video source.")
 @click.option("--images-root", type=click.Path(path_type=Path), help="For a COCO file that is not a built set.")
-@click.option("--det-threshold", type=float, default=0.7, show_default=True)
-@click.option("--nms", "nms_iou", type=float, default=0.3, show_default=True, help="IoU of the NMS after the detector.")
-@click.option("--kpt-threshold", type=float, default=0.2, show_default=True)
-@click.option("--det-size", type=int, help="Input side of a detector checkpoint (default: the size it was trained at).")
-@click.option("--padding", type=float, help="Pose crop padding (default: the model's own, saved with it; else "
-                                            "1.1, the released model's).")
+@click.option("--det-threshold", type=click.FloatRange(0, 1), default=0.7, show_default=True)
+@click.option("--nms", "nms_iou", type=click.FloatRange(0, 1), default=0.3, show_default=True,
+              help="IoU of the NMS after the detector.")
+@click.option("--kpt-threshold", type=click.FloatRange(0, 1), default=0.2, show_default=True)
+@click.option("--det-size", type=click.IntRange(min=32), help="Input side of a detector checkpoint (default: the "
+                                                            "size it was trained at).")
+@click.option("--padding", type=click.FloatRange(min=0, min_open=True),
+              help="Pose crop padding (default: the model's own, saved with it; else 1.1, the released model's).")
 @click.option("--convention", type=click.Choice(["udp", "flypose-reference"]),
               help="Crop, decode and box post-processing: 'udp' (models trained here, the default) or "
                    "'flypose-reference' (the authors' inference code, for their released ONNX files).")
 @click.option("--flip-test", is_flag=True, help="Average each crop with its mirror (slower).")
-@click.option("--batch", type=int, default=64, show_default=True, help="Most person crops per pose call.")
-@click.option("--max-frames", type=int, help="Stop after N frames (streams run until Ctrl-C otherwise).")
+@click.option("--batch", type=click.IntRange(min=1), default=64, show_default=True, help="Most person crops per pose call.")
+@click.option("--max-frames", type=click.IntRange(min=1), help="Stop after N frames (streams run until Ctrl-C otherwise).")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 def predict_cmd(source, detector_path, pose_path, output, render_out, images_root, det_threshold, nms_iou,
                 kpt_threshold, det_size, padding, convention, flip_test, batch, max_frames, device):
     """Detector then pose on SOURCE: an image, a folder, a COCO file or built set, a video, or a stream URL."""
-    from .io import check_outputs, write_json
+    import hashlib
+
+    from .io import atomic_write_bytes, check_outputs, check_outside, dumps_json, write_json
     from .predict.models import load_detector, load_pose
     from .predict.pipeline import is_stream, predict
 
-    check_outputs({"-o": output}, {} if is_stream(source) else {"SOURCE": source})
+    frames_path = output.with_name(output.stem + ".frames.json")
+    check_outputs({"-o": output, "its frames file": frames_path},
+                  {"--detector": detector_path, "--pose": pose_path, **({} if is_stream(source) else {"SOURCE": source})})
+    check_outside({"-o": output}, {"--detector": detector_path, "--pose": pose_path})
     if pose_path:
         from .predict.models import resolve_setting
 
@@ -553,19 +569,25 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
                      convention=convention) if pose_path else None
     res = predict(source, detector, pose, images_root=images_root, det_threshold=det_threshold, nms_iou=nms_iou,
                   kpt_threshold=kpt_threshold, max_frames=max_frames, render=render_out, convention=convention)
-    write_json(output, res.results)
-    frames_path = output.with_name(output.stem + ".frames.json")
+    _warn([f"frame {f['id']} not predicted: {f['error']}" for f in res.frames if "error" in f])
+    # The two files belong together: the previous run's frames file goes first, so a kill between
+    # the writes never leaves it beside these results, and the new one records the results' hash.
+    frames_path.unlink(missing_ok=True)
+    results_bytes = dumps_json(res.results)
+    atomic_write_bytes(output, results_bytes)
     about = {}
     if not is_stream(source) and str(source).lower().endswith(".json"):
         from .core.identity import KEY, identity
         from .core.person_set import PersonSet
 
         about = {KEY: identity(PersonSet.from_coco(source).image_records, source)}  # core.identity
-    write_json(frames_path, {"source": source, "frames": res.frames, "dropped_frames": res.dropped_frames, **about},
-               indent=True)
-    fps = len(res.frames) / res.seconds if res.seconds else 0.0
+    write_json(frames_path, {"source": source, "frames": res.frames, "dropped_frames": res.dropped_frames,
+                             "results_sha256": hashlib.sha256(results_bytes).hexdigest(), **about}, indent=True)
+    done = sum(1 for f in res.frames if "error" not in f)
+    fps = done / res.seconds if res.seconds else 0.0
     behind = f", {res.dropped_frames} stream frame(s) dropped while behind" if res.dropped_frames else ""
-    click.echo(f"{len(res.frames)} frame(s), {len(res.results)} {res.kind} result(s) in {res.seconds:.1f} s "
+    unread = f" ({len(res.frames) - done} not readable, listed in the frames file)" if done < len(res.frames) else ""
+    click.echo(f"{done} frame(s){unread}, {len(res.results)} {res.kind} result(s) in {res.seconds:.1f} s "
                f"({fps:.1f} frames/s{behind}); wrote {output} and {frames_path}")
 
 

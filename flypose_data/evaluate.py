@@ -612,12 +612,12 @@ class _Inputs:
 
 
 def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, category: Any,
-            max_dets_label: str = "--max-dets") -> _Inputs:
+            max_dets_label: str = "--max-dets", results_name: str | None = None) -> _Inputs:
     """Ground truth and results checked, filtered to the category and loaded into the engine."""
     if iou_type not in ("bbox", "keypoints"):
         raise FlyposeError(f"--type {iou_type!r}: choose bbox or keypoints")
     gt_src = str(gt) if isinstance(gt, (str, Path)) else "ground truth"
-    res_src = str(results) if isinstance(results, (str, Path)) else "results"
+    res_src = str(results) if isinstance(results, (str, Path)) else (results_name or "results")
     raw = _load(gt, "gt")
     from .core.identity import identity
 
@@ -765,9 +765,11 @@ class Matching:
 @gc_paused()
 def match(gt: dict | str | Path, results: list | str | Path, iou_type: str = "bbox", *,
           threshold: float = 0.5, max_dets: str | Sequence[int] | None = "auto",
-          sigmas: str | Sequence[float] | None = None, category: str | int | None = None) -> Matching:
-    """Match `results` to `gt` at `threshold` (IoU for boxes, OKS for keypoints)."""
-    inp = _inputs(gt, results, iou_type, max_dets, sigmas, category)
+          sigmas: str | Sequence[float] | None = None, category: str | int | None = None,
+          results_name: str | None = None) -> Matching:
+    """Match `results` to `gt` at `threshold` (IoU for boxes, OKS for keypoints). `results_name`
+    (the file a results list was read from) names it in errors."""
+    inp = _inputs(gt, results, iou_type, max_dets, sigmas, category, results_name=results_name)
     loaded = inp.loaded
     gt_ids = loaded.gt_ids.tolist()
     n_dets = len(loaded.dt_image)

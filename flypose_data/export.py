@@ -20,7 +20,7 @@ from .core.built_set import BuiltSet, load_with_images, read_image
 from .core.person_set import PersonSet
 from .errors import FlyposeError
 from .images import fill_dont_care
-from .io import atomic_write_bytes, write_json
+from .io import atomic_write_bytes, read_json, write_json
 
 DONT_CARE_EXPORT = ("fill", "list")
 
@@ -36,13 +36,15 @@ class ExportResult:
     listed: int = 0           # lines of images.txt: repeat copies count again
     val_images: int = 0       # lines of val.txt
     has_val: bool = False
+    replaced: bool = False    # -o held an earlier export, removed first
 
     def summary(self) -> str:
         how = "filled in copies of their images" if self.mode == "fill" else "listed in dont_care.json"
         repeats = f" ({self.listed} in images.txt with repeats)" if self.listed != self.images else ""
         val = (f"; val.txt: {self.val_images} images" if self.has_val else
                "; no --val given: data.yaml's val is the training list (give --val SET.json)")
-        return (f"{self.folder}: {self.images} images{repeats}, {self.persons} persons; {self.dont_care} don't-care region(s) "
+        again = " (replaced the earlier export there)" if self.replaced else ""
+        return (f"{self.folder}{again}: {self.images} images{repeats}, {self.persons} persons; {self.dont_care} don't-care region(s) "
                 f"in {self.dont_care_images} image(s) {how} (YOLO has no ignore regions){val}")
 
 
@@ -73,12 +75,16 @@ def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, i
     if dont_care not in DONT_CARE_EXPORT:
         raise FlyposeError(f"--dont-care {dont_care!r}: choose one of {', '.join(DONT_CARE_EXPORT)}")
     out = Path(out)
+    loaded = {"train": _loaded_with_images(data, images_root)}
+    if val is not None:
+        loaded["val"] = _loaded_with_images(val, val_images_root)
+    replaced = _clear_earlier_export(out)
     names: dict[str, dict[str, Any]] = {}
     listed: dict[str, list[list[float]]] = {}
-    train = _write_yolo_split(data, images_root, out, dont_care, copy, names, listed)
+    train = _write_yolo_split(loaded["train"], out, dont_care, copy, names, listed)
     lists = {"images.txt": train["listing"]}
     if val is not None:
-        lists["val.txt"] = _write_yolo_split(val, val_images_root, out, dont_care, copy, names, listed)["listing"]
+        lists["val.txt"] = _write_yolo_split(loaded["val"], out, dont_care, copy, names, listed)["listing"]
     for name, listing in lists.items():
         atomic_write_bytes(out / name, ("\n".join(listing) + "\n").encode())
     atomic_write_bytes(out / "data.yaml", _yaml({"path": str(out.resolve()), "train": "images.txt",
@@ -88,15 +94,66 @@ def export_yolo(data: "BuiltSet | PersonSet | str | Path", out: str | Path, *, i
     if dont_care == "list":
         write_json(out / "dont_care.json", listed, indent=True)
     return ExportResult(out, train["images"], train["persons"], train["regions"], train["region_images"], dont_care,
-                        len(train["listing"]), val_images=len(lists.get("val.txt", [])), has_val=val is not None)
+                        len(train["listing"]), val_images=len(lists.get("val.txt", [])), has_val=val is not None,
+                        replaced=replaced)
 
 
-def _write_yolo_split(data: Any, images_root: str | Path | None, out: Path, dont_care: str, copy: bool,
+EXPORT_ENTRIES = ("images", "labels", "images.txt", "val.txt", "data.yaml", "export.json", "dont_care.json")
+
+
+def _loaded_with_images(data: Any, images_root: str | Path | None) -> tuple[Any, Any]:
+    """The set and its image locator, every image checked to exist before anything is written (a
+    link to a missing image would dangle in silence)."""
+    persons, images = load_with_images(data, images_root)
+    missing = []
+    for im in persons.image_records:
+        src = images.path(im["file_name"])
+        if src is None:
+            raise FlyposeError(f"image {im['file_name']!r} is absolute, climbs out or holds a NUL byte; refused")
+        if not src.is_file():
+            missing.append(str(src))
+    if missing:
+        raise FlyposeError(f"{persons.source}: {len(missing)} image(s) missing, the first {missing[0]}; nothing "
+                           "written (restore them, or rebuild the set without them)")
+    return persons, images
+
+
+def _clear_earlier_export(out: Path) -> bool:
+    """-o is a new or empty folder, or an earlier `export yolo` (its export.json says so), whose
+    files are removed so that none of another set's stays beside the new ones. Anything else is
+    refused. True when an earlier export was replaced."""
+    import shutil
+
+    if not out.exists():
+        return False
+    if not out.is_dir():
+        raise FlyposeError(f"-o {out}: not a folder; name a new or empty folder")
+    entries = {p.name for p in out.iterdir()}
+    if not entries:
+        return False
+    try:
+        earlier = read_json(out / "export.json").get("format") == "yolo"
+    except (FlyposeError, OSError, AttributeError):
+        earlier = False
+    if not earlier or entries - set(EXPORT_ENTRIES):
+        raise FlyposeError(f"-o {out}: the folder holds files that are not an earlier 'export yolo' "
+                           f"({', '.join(sorted(entries - set(EXPORT_ENTRIES)) or entries)}); name a new or empty "
+                           "folder")
+    for name in EXPORT_ENTRIES:
+        p = out / name
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        elif p.exists() or p.is_symlink():
+            p.unlink()
+    return True
+
+
+def _write_yolo_split(loaded: tuple[Any, Any], out: Path, dont_care: str, copy: bool,
                       names: dict[str, dict[str, Any]], listed: dict[str, list[list[float]]]) -> dict[str, Any]:
     """One set's labels and images into `out` (shared by train and val); its image list and counts."""
     import cv2
 
-    persons, images = load_with_images(data, images_root)
+    persons, images = loaded
     rows = persons.by_image()
     n_persons = n_regions = n_region_images = n_images = 0
     order: list[str] = []  # every image, a training set's repeated copies as often as they repeat
@@ -182,6 +239,11 @@ def export_mmpose_config(train: str | Path, out: str | Path, val: str | Path | N
     sets = {"train": BuiltSet.open(train)}
     if val is not None:
         sets["val"] = BuiltSet.open(val)
+    for bs in sets.values():
+        persons = bs.load()
+        if not persons.visibility_counts()[:, 1:].any():
+            raise FlyposeError(f"{bs.file}: no person has a labelled keypoint; a pose config needs a pose set "
+                               "(a built set with keypoints, e.g. from coco_keypoints or UAV-Human)")
     roots = {role: image_folder(bs, out) for role, bs in sets.items()}
     lines = [
         "# mmpose 1.x top-down dataset config over flypose-data built sets (flypose-data export mmpose-config).",

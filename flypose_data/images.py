@@ -78,9 +78,7 @@ def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
         return None, f"image_unreadable: {exc.strerror}"
     if not data:
         return None, "image_unreadable: the file is empty"
-    # libjpeg decodes a truncated file with grey fill and only a warning: check the end marker.
-    truncated = (data[:2] == b"\xff\xd8" and not data.rstrip(b"\0").endswith(b"\xff\xd9")) or (
-        data[:4] == b"\x89PNG" and b"IEND" not in data[-16:])
+    truncated = is_truncated(data)
     try:
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     except cv2.error:
@@ -91,6 +89,44 @@ def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
     if img is None:
         return None, "image_unreadable: the decoder could not read it"
     return size, None
+
+
+def is_truncated(data: bytes) -> bool:
+    """A JPEG without its end marker, or a PNG without IEND. libjpeg decodes a truncated file with
+    grey fill and only a warning on stderr, so the bytes are checked before decoding."""
+    return (data[:2] == b"\xff\xd8" and not data.rstrip(b"\0").endswith(b"\xff\xd9")) or (
+        data[:4] == b"\x89PNG" and b"IEND" not in data[-16:])
+
+
+def decode_image(path: str | os.PathLike, flags: int | None = None):
+    """The image at `path` decoded (BGR, as cv2.imread gives it), or FlyposeError naming the file:
+    missing, not a regular file, empty, truncated (checked before decoding, so libjpeg's warning
+    never reaches the terminal) or undecodable."""
+    import cv2
+    import numpy as np
+
+    from .errors import FlyposeError
+
+    path = Path(path)
+    if os.path.lexists(path) and not os.path.isfile(path):
+        raise FlyposeError(f"{path}: not a regular file (a FIFO, a device or a folder); not opened")
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise FlyposeError(f"{path}: image not found") from None
+    except OSError as exc:
+        raise FlyposeError(f"{path}: image unreadable ({exc.strerror})") from None
+    if not data:
+        raise FlyposeError(f"{path}: image unreadable: the file is empty")
+    if is_truncated(data):
+        raise FlyposeError(f"{path}: image truncated: the file ends before the image data does")
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR if flags is None else flags)
+    except cv2.error:
+        img = None
+    if img is None:
+        raise FlyposeError(f"{path}: image unreadable: the decoder could not read it")
+    return img
 
 
 def decode_many(paths: list[Path]) -> list[tuple[tuple[int, int] | None, str | None]]:

@@ -114,6 +114,7 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
     persons, images = load_with_images(data, images_root)
     # every input checked before an existing dataset of the name is touched
     said = warnings if warnings is not None else []
+    results_name = str(results) if isinstance(results, (str, Path)) else None
     if isinstance(findings, (str, Path)):
         path, findings = findings, read_json(findings)
         said += [w for w in check_document(findings, persons, path, "validate --json output", allow_other_set)
@@ -124,11 +125,8 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
             raise FlyposeError(f"{path}: expected a COCO results list")
         said += check_results(results, persons, path, allow_other_set)
     name = name or _default_name(data)
-    if fo.dataset_exists(name):
-        if not overwrite:
-            raise FlyposeError(f"FiftyOne dataset {name!r} exists; pass another --name, or overwrite it")
-        fo.delete_dataset(name)
-
+    if fo.dataset_exists(name) and not overwrite:
+        raise FlyposeError(f"FiftyOne dataset {name!r} exists; pass another --name, or overwrite it")
     unique = persons.unique_images()
     copies = Counter(persons.file_names)
     sample_of_image: dict[int, int] = {}          # any image id (repeat copies too) -> sample row
@@ -136,7 +134,10 @@ def to_fiftyone(data: PersonSet | BuiltSet | str | Path, *, images_root: str | P
     for im in persons.image_records:
         sample_of_image[im["id"]] = row_of_name[im["file_name"]]
     tags = _finding_tags(findings, sample_of_image)
-    matching, result_list = _matching(persons, results, threshold)
+    # the matching checks every result: a bad one is an error before the existing dataset goes
+    matching, result_list = _matching(persons, results, threshold, results_name)
+    if fo.dataset_exists(name):
+        fo.delete_dataset(name)
 
     rows = unique.by_image()
     kp_all = unique.keypoints if unique.has_keypoints.any() else None
@@ -316,7 +317,8 @@ def _finding_tags(findings: str | Path | dict | None, sample_of_image: dict[int,
     return out
 
 
-def _matching(persons: PersonSet, results: str | Path | list | None, threshold: float):
+def _matching(persons: PersonSet, results: str | Path | list | None, threshold: float,
+              results_name: str | None = None):
     if results is None:
         return None, None
     from .evaluate import match, results_type
@@ -324,7 +326,9 @@ def _matching(persons: PersonSet, results: str | Path | list | None, threshold: 
     result_list = read_json(results) if isinstance(results, (str, Path)) else results
     if not isinstance(result_list, list):
         raise FlyposeError(f"{results}: expected a COCO results list")
-    return match(persons.to_coco(), result_list, results_type(result_list), threshold=threshold), result_list
+    name = str(results) if isinstance(results, (str, Path)) else results_name
+    return match(persons.to_coco(), result_list, results_type(result_list), threshold=threshold,
+                 results_name=name), result_list
 
 
 def _gt_eval(matching, ann_id: int) -> dict[str, Any]:

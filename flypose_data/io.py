@@ -140,6 +140,22 @@ def check_outputs(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
         seen[k] = name
 
 
+def check_outside(outputs: dict[str, Any], folders: dict[str, Any]) -> None:
+    """Refuse an output that lies inside an input folder (a checkpoint folder given as a model:
+    `-o CKPT/model.safetensors` would replace its weights). Keys are the option names."""
+    for name, p in outputs.items():
+        if p is None:
+            continue
+        target = os.path.realpath(p)
+        for folder_name, folder in folders.items():
+            if folder is None or not os.path.isdir(folder):
+                continue
+            root = os.path.realpath(folder)
+            if target == root or target.startswith(root.rstrip(os.sep) + os.sep):
+                raise FlyposeError(f"{name} {p}: refusing to write inside {folder_name} {folder}, an input; "
+                                   "name a file outside it")
+
+
 def dumps_json(obj: Any, indent: bool = False) -> bytes:
     """Sorted keys so the same data always gives the same bytes."""
     opts = orjson.OPT_SORT_KEYS | orjson.OPT_SERIALIZE_NUMPY

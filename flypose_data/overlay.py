@@ -88,8 +88,26 @@ class Overlay:
     errors: int
 
 
+WHERE_FIELDS = ("file_name", "persons", "image_id")
+
+
+def check_where_keys(conditions: list[Condition], persons: PersonSet, data: Any) -> None:
+    """A --where key that no image has is a typo, not a filter that matches nothing: refuse it,
+    listing the keys this set's images have."""
+    from .core.person_set import IMAGE_ATTRIBUTES
+
+    known = set(WHERE_FIELDS) | set(IMAGE_ATTRIBUTES)  # the output format's own, even where no image has one
+    for im in persons.images:
+        known.update(im.attributes)
+    for c in conditions:
+        if c.key not in known:
+            raise FlyposeError(f"--where {c.key!r}: not a key of the images of {data}; the keys are "
+                               f"{', '.join(sorted(known))}")
+
+
 def plan(persons: PersonSet, results: list | None = None, where: list[Condition] | None = None,
-         sort: str = "id", n: int | None = None) -> tuple[list[Overlay], dict[int, str] | None]:
+         sort: str = "id", n: int | None = None,
+         results_name: str | None = None) -> tuple[list[Overlay], dict[int, str] | None]:
     """The images to draw, filtered by `where`, sorted ('id', 'errors': fp + fn first, 'persons'),
     at most `n`, and the match status of each ground-truth annotation id (None without results).
     `persons` should hold each image once (`PersonSet.unique_images()`)."""
@@ -99,7 +117,7 @@ def plan(persons: PersonSet, results: list | None = None, where: list[Condition]
     if results is not None:
         from .evaluate import match, results_type
 
-        m = match(persons.to_coco(), results, results_type(results))
+        m = match(persons.to_coco(), results, results_type(results), results_name=results_name)
         status_of_gt = m.gt_status
         for r, st in zip(results, m.result_status):
             per_image.setdefault(r["image_id"], []).append((r, st))
@@ -237,7 +255,9 @@ def render_set(data: PersonSet | str | Path, out_dir: str | Path, *, images_root
             warnings += said
     conditions = [parse_where(w) for w in where or []]
     unique = persons.unique_images()
-    items, status_of_gt = plan(unique, result_list, conditions, sort, n if n else (48 if as_grid else None))
+    check_where_keys(conditions, unique, data)
+    items, status_of_gt = plan(unique, result_list, conditions, sort, n if n else (48 if as_grid else None),
+                               results_name=str(results) if isinstance(results, (str, Path)) else None)
     if not items:
         raise FlyposeError(f"{data}: no image matches {' and '.join(where or []) or 'the selection'}")
     out_dir = Path(out_dir)

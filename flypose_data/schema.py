@@ -39,7 +39,14 @@ def check(name: str, data: Any, source: str | Path, locate=None) -> None:
     line = locate(list(err.path)) if locate else None
     at = f" line {line}" if line else ""
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    raise FlyposeError(f"{source}{at}: {where}: {err.message}{more}; see schemas/{name}.schema.json")
+    raise FlyposeError(f"{source}{at}: {where}: {err.message}{_why(err)}{more}; see schemas/{name}.schema.json")
+
+
+def _why(err: Any) -> str:
+    """For a oneOf/anyOf miss, what each alternative of the right type objected to ('40 is not a
+    multiple of 32'), not only 'not valid under any of the given schemas'."""
+    reasons = [e.message for e in err.context or [] if e.validator != "type"]
+    return f" ({'; '.join(dict.fromkeys(reasons))})" if reasons else ""
 
 
 def read_checked_yaml(path: Path, name: str) -> Any:

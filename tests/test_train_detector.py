@@ -112,6 +112,14 @@ def test_backbone_learning_rate_and_no_decay_groups():
     assert groups["rest/no_decay"]["weight_decay"] == 0.0 and groups["rest"]["weight_decay"] == 1e-4
     counted = sum(len(g["params"]) for g in groups.values())
     assert counted == sum(1 for p in model.parameters() if p.requires_grad)
+    # the official rule spares norm/bn parameters only: biases of convolutions and linears are decayed
+    names = {id(p): n for n, p in model.named_parameters()}
+    spared = {names[id(p)] for g in groups.values() if g["weight_decay"] == 0.0 for p in g["params"]}
+    assert spared and all("norm" in n or "bn" in n for n in spared)
+    decayed = {names[id(p)] for g in groups.values() if g["weight_decay"] > 0 for p in g["params"]}
+    assert any(n.endswith(".bias") for n in decayed)
+    wider = {g["name"]: g for g in parameter_groups(model, 1e-4, 0.1, 1e-4, "norm_and_bias")}
+    assert len(wider["rest/no_decay"]["params"]) > len(groups["rest/no_decay"]["params"])
 
 
 def test_loss_falls_when_overfitting_four_images(sample):
@@ -137,7 +145,7 @@ def _config(tmp_path: Path, sample: Path, **extra) -> Path:
                      "test-aerial"],
             "output": str(tmp_path / "run"), "model": {"size": "tiny"}, "input_size": 160, "epochs": 1,
             "max_steps": 3, "batch_size": 2, "warmup_steps": 2, "ema": {"decay": 0.9, "warmup_steps": 2},
-            "loss": "nwd", "nwd_constant": 1.6, **extra}
+            "loss": "nwd", "nwd_constant": 1.6, "backbone_lr_factor": 0.1, **extra}
     path = tmp_path / "train.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
@@ -182,8 +190,9 @@ def test_train_resume_checkpoint_and_the_per_epoch_table(sample, tmp_path):
     res = CliRunner().invoke(main, ["train", "detector", str(more), "--resume"])
     assert res.exit_code == 0, res.output
     log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
-    assert [e["step"] for e in log if "loss" in e] == [1, 2, 3, 4, 5]
-    assert (run / "epoch-002/table.md").is_file()
+    # the first run stopped inside epoch 1 (max_steps 3): the resume goes on in epoch 1, in its order
+    assert [(e["step"], e["epoch"]) for e in log if "loss" in e] == [(1, 1), (2, 1), (3, 1), (4, 1), (5, 1)]
+    assert (run / "epoch-001/table.md").is_file() and "trained 2 steps (the run is at step 5" in res.output
 
 
 def test_config_errors_are_one_line(sample, tmp_path):

@@ -52,12 +52,13 @@ def check_results(results: Any, persons: PersonSet, path: str | Path, force: boo
     for i, r in enumerate(results):
         ok = (isinstance(r, dict) and type(r.get("image_id")) is int and isinstance(r.get("bbox"), list)
               and len(r["bbox"]) == 4 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in r["bbox"])
-              and isinstance(r.get("score", 1.0), (int, float))
+              and r["bbox"][2] >= 0 and r["bbox"][3] >= 0
+              and isinstance(r.get("score", 1.0), (int, float)) and math.isfinite(r.get("score", 1.0))
               and (r.get("keypoints") is None or (isinstance(r["keypoints"], list)
                                                   and len(r["keypoints"]) == 3 * NUM_KEYPOINTS)))
         if not ok:
             raise FlyposeError(f"{path}: results[{i}] is not a COCO detection ({shown(r)}): image_id, bbox [x, y, w, h], "
-                               "score, and for poses 51 keypoint numbers")
+                               "a finite score, and for poses 51 keypoint numbers")
     return results, about_this_set(results, persons, path, force)
 
 

@@ -9,7 +9,7 @@ every check has passed.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -38,6 +38,7 @@ class ModelPrelabels:
     results: list[dict]
     flip_spread: list[float] | None
     model_version: str
+    unread: list[str] = field(default_factory=list)  # images predict could not read (no pre-labels)
 
 
 def predict_prelabels(data: str | Path, detector: str | Path | None, pose: str | Path | None,
@@ -69,7 +70,8 @@ def predict_prelabels(data: str | Path, detector: str | Path | None, pose: str |
             for i, v in zip(idx, values.tolist()):
                 spread[i] = v
     version = " + ".join(Path(p).name for p in (detector, pose) if p)
-    return ModelPrelabels(res.results, spread, f"flypose-data predict {version}")
+    unread = [f"no pre-labels for {f['file_name']}: {f['error']}" for f in res.frames if "error" in f]
+    return ModelPrelabels(res.results, spread, f"flypose-data predict {version}", unread)
 
 
 def make_review_tasks(data: str | Path, *, images_root: str | Path | None = None,
@@ -88,6 +90,7 @@ def make_review_tasks(data: str | Path, *, images_root: str | Path | None = None
     res_list: list[dict] | None = None
     if prelabels is not None:
         res_list, spread, model_version = prelabels.results, prelabels.flip_spread, prelabels.model_version
+        said += prelabels.unread
     elif results is not None:
         if isinstance(results, list):
             res_list, w = check_results(results, persons, "<results>", allow_other_set)

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ..errors import FlyposeError
-from ..images import RootGuard, safe_relative
+from ..images import RootGuard, decode_image, safe_relative
 from ..io import read_json
 from .person_set import PersonSet
 
@@ -168,17 +168,14 @@ class BuiltSet:
 def read_image(images: ImageLocator, file_name: str):
     """The BGR image of `file_name` (OpenCV), checked against the locator's roots first: a name
     that climbs out, or a symlink that leaves the roots, is refused, never read."""
-    import cv2
-
     path = images.path(file_name)
     if path is None:
         raise FlyposeError(f"image {file_name!r} is absolute, climbs out of {images.describe()} or holds a NUL byte; refused")
     if path.exists() and not images.allows(path):
         raise FlyposeError(f"{path} resolves outside {images.describe()}; refused")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FlyposeError(f"{path}: image not found or unreadable (check --images-root)")
-    return img
+    if not path.exists():
+        raise FlyposeError(f"{path}: image not found (check --images-root, or the build's image roots)")
+    return decode_image(path)
 
 
 def locate_images(dataset: str | Path | None, images_root: str | Path | None) -> ImageLocator | None:

@@ -87,6 +87,13 @@ def check_results(results: list, persons, path: Any, force: bool = False) -> lis
 
             frames = read_json(frames_path)
             theirs = frames.get(KEY) if isinstance(frames, Mapping) else None
+            own = frames.get("results_sha256") if isinstance(frames, Mapping) else None
+            if isinstance(own, str) and own != hashlib.sha256(Path(path).read_bytes()).hexdigest():
+                # predict writes the results, then their frames file with their hash: this one is
+                # another run's (an edited results file, or a run killed between the two writes)
+                warnings.append(f"{frames_path}: belongs to another run of predict (its results_sha256 is not "
+                                f"{Path(path).name}'s); not used, the results are checked by their image ids only")
+                theirs, frames = None, {}
             if isinstance(theirs, Mapping):
                 if theirs.get("images_sha256") != images_fingerprint(persons.image_records):
                     _other_set(path, "results file (its .frames.json)", theirs, persons, force, warnings)

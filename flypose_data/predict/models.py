@@ -40,9 +40,11 @@ class OnnxDetector:
         self.path = Path(path)
         self.session = _session(self.path)
         names = [i.name for i in self.session.get_inputs()]
-        if names[:2] != ["images", "orig_target_sizes"]:
-            raise FlyposeError(f"{self.path}: a detector ONNX takes 'images' and 'orig_target_sizes' (the released "
-                               f"FlyPose contract), this one takes {names}")
+        if names[:2] != ["images", "orig_target_sizes"] or len(self.session.get_outputs()) != 3:
+            raise FlyposeError(f"--detector {self.path}: a detector ONNX takes 'images' and 'orig_target_sizes' and "
+                               f"gives labels, boxes and scores (the released FlyPose contract); this one takes "
+                               f"{_shapes(self.session.get_inputs())}" + (" (a pose model? give it as --pose)"
+                                                                         if len(names) == 1 else ""))
         shape = self.session.get_inputs()[0].shape
         self.input_size = (int(shape[2]), int(shape[3])) if all(isinstance(v, int) for v in shape[2:]) else (1280, 1280)
 
@@ -159,9 +161,21 @@ class PoseModel:
         return hm
 
 
+POSE_INPUT = (3, 256, 192)
+
+
+def _shapes(values) -> str:
+    return ", ".join(f"{v.name!r} {list(v.shape)}" for v in values)
+
+
 def onnx_pose(path: str | Path, **kw: Any) -> PoseModel:
     session = _session(Path(path))
-    name = session.get_inputs()[0].name
+    inputs = session.get_inputs()
+    if len(inputs) != 1 or tuple(inputs[0].shape[1:]) != POSE_INPUT or len(session.get_outputs()) != 1:
+        hint = " (a detector? give it as --detector)" if len(inputs) == 2 else ""
+        raise FlyposeError(f"--pose {path}: a pose ONNX takes one input [N, 3, 256, 192] and gives heatmaps (the "
+                           f"released FlyPose contract); this one takes {_shapes(inputs)}{hint}")
+    name = inputs[0].name
     return PoseModel(lambda x: session.run(None, {name: x})[0], **kw)
 
 

@@ -18,6 +18,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from ..errors import FlyposeError
+from ..images import decode_image
 
 IMAGE_EXTS = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", ".m4v", ".webm")
@@ -31,6 +32,7 @@ class Frame:
     name: str
     timestamp_ms: float | None = None
     boxes: list[list[float]] | None = None   # ground-truth person boxes (xywh) of a COCO source
+    error: str | None = None                 # why `image` could not be read (a frame of a folder or set)
 
 
 @dataclass
@@ -50,8 +52,6 @@ def is_stream(source: str) -> bool:
 def frames_of(source: str | Path, *, images_root: str | Path | None = None, max_frames: int | None = None,
               with_boxes: bool = False, dropped: list[int] | None = None) -> Iterator[Frame]:
     """The frames of `source` (see the module notes for what each kind gives)."""
-    import cv2
-
     text = str(source)
     if is_stream(text) or Path(text).suffix.lower() in VIDEO_EXTS:
         yield from _video(text, max_frames, dropped)
@@ -65,10 +65,13 @@ def frames_of(source: str | Path, *, images_root: str | Path | None = None, max_
         if not files:
             raise FlyposeError(f"{path}: no images ({', '.join(IMAGE_EXTS)}) in this folder")
         for i, f in enumerate(files[:max_frames] if max_frames else files, start=1):
-            yield Frame(i, _read(f), f.name)
+            try:
+                yield Frame(i, decode_image(f), f.name)
+            except FlyposeError as exc:  # one bad file among many: listed, the others predicted
+                yield Frame(i, None, f.name, error=str(exc))
         return
     if path.suffix.lower() in IMAGE_EXTS:
-        yield Frame(1, _read(path), path.name)
+        yield Frame(1, decode_image(path), path.name)
         return
     if path.suffix.lower() == ".json":
         from ..core.built_set import load_with_images, read_image
@@ -82,19 +85,13 @@ def frames_of(source: str | Path, *, images_root: str | Path | None = None, max_
             if with_boxes:
                 boxes = [persons.annotation_records[r]["bbox"] for r in rows[im["id"]].tolist()
                          if not persons.annotation_records[r].get("iscrowd")]
-            yield Frame(im["id"], read_image(images, im["file_name"]), im["file_name"], boxes=boxes)
+            try:
+                yield Frame(im["id"], read_image(images, im["file_name"]), im["file_name"], boxes=boxes)
+            except FlyposeError as exc:
+                yield Frame(im["id"], None, im["file_name"], boxes=boxes, error=str(exc))
         return
     raise FlyposeError(f"{path}: not an image ({', '.join(IMAGE_EXTS)}), a video ({', '.join(VIDEO_EXTS)}), a COCO "
                        ".json or a folder")
-
-
-def _read(path: Path) -> np.ndarray:
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FlyposeError(f"{path}: not a readable image")
-    return img
 
 
 def _video(source: str, max_frames: int | None, dropped: list[int] | None = None) -> Iterator[Frame]:
@@ -196,6 +193,9 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
     try:
         for frame in frames_of(source, images_root=images_root, max_frames=max_frames, with_boxes=detector is None,
                                dropped=dropped):
+            if frame.error is not None:
+                frames.append({"id": frame.id, "file_name": frame.name, "error": frame.error})
+                continue
             h, w = frame.image.shape[:2]
             if detector is not None:
                 boxes, scores = _detections(detector, frame.image, det_threshold, nms_iou, convention)
@@ -216,6 +216,10 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
             signal.signal(signal.SIGINT, previous)
         if writer is not None:
             writer.close()
+    bad = [f for f in frames if "error" in f]
+    if frames and len(bad) == len(frames):
+        raise FlyposeError(f"{source}: no frame could be read ({len(bad)} bad: "
+                           + "; ".join(f["error"] for f in bad[:5]) + ("; ..." if len(bad) > 5 else "") + ")")
     return Prediction(results, frames, dropped_frames=dropped[0], seconds=time.perf_counter() - t0,
                       kind="keypoints" if pose else "bbox")
 

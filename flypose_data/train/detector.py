@@ -1,7 +1,9 @@
 """`flypose-data train detector CONFIG.yaml`: RT-DETRv2 on a build's sets, evaluated per epoch.
 
 The task half of the detector: HF transformers' RTDetrV2ForObjectDetection, the backbone at
-`backbone_lr_factor` x the rate and no weight decay on norms and biases (the official recipe),
+`backbone_lr_factor` x the rate (1: the official RT-DETRv2-S config, whose own optimizer list
+replaces the r50 include's backbone 0.1 x), weight decay off only for norm/bn parameters
+(`no_decay: norm`, the official rule; `norm_and_bias` also spares biases and other 1-d tensors),
 `loss: giou | nwd`; the loop (`train.loop`) is shared with `train pose`.
 
 Every epoch (and with --eval-only) each evaluation set is predicted and scored with this project's
@@ -12,6 +14,7 @@ best weighted AP.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,7 +40,8 @@ class DetectorConfig(TrainConfig):
     resize: str = "plain"
     augment: str | None = "aerial_detection"
     dont_care: str = "fill_mean"
-    backbone_lr_factor: float = 0.1
+    backbone_lr_factor: float = 1.0
+    no_decay: str = "norm"
     loss: str = "giou"
     nwd_constant: float = 12.8
     nwd_in_matcher: bool = False
@@ -53,7 +57,7 @@ class DetectorConfig(TrainConfig):
         common = TrainConfig.common(data, path, "aerial_detection", {"decay": 0.9999, "warmup_steps": 2000})
         common["model_size"] = common["model_size"] or "s"
         size = data.get("input_size", 1280)
-        own = {k: data[k] for k in ("resize", "dont_care", "backbone_lr_factor", "loss", "nwd_constant",
+        own = {k: data[k] for k in ("resize", "dont_care", "backbone_lr_factor", "no_decay", "loss", "nwd_constant",
                                     "nwd_in_matcher", "max_dets", "score_threshold") if k in data}
         cfg = cls(**common, eval=[eval_spec(e, base) for e in data.get("eval", [])],
                   input_size=(size, size) if isinstance(size, int) else (int(size[0]), int(size[1])), **own)
@@ -62,15 +66,26 @@ class DetectorConfig(TrainConfig):
         return cfg
 
 
-def parameter_groups(model, lr: float, backbone_factor: float, weight_decay: float) -> list[dict]:
-    """Backbone at backbone_factor x lr; no weight decay on norms and biases (official recipe)."""
+NO_DECAY = ("norm", "norm_and_bias")
+_NORM = re.compile(r"norm|bn")  # the official rule: '^(?=.*(?:norm|bn)).*$' gets weight_decay 0
+
+
+def parameter_groups(model, lr: float, backbone_factor: float, weight_decay: float,
+                     no_decay: str = "norm") -> list[dict]:
+    """Backbone at backbone_factor x lr; no weight decay on parameters whose name holds `norm`
+    or `bn` (the official RT-DETRv2 configs; biases are decayed there), or with `norm_and_bias`
+    on those, biases and every other 1-d tensor too."""
+    if no_decay not in NO_DECAY:
+        raise FlyposeError(f"no_decay {no_decay!r}: choose one of {', '.join(NO_DECAY)}")
     groups: dict[tuple[bool, bool], list] = {}
     for name, p in model.named_parameters():
         if not p.requires_grad:
             continue
         backbone = ".backbone." in f".{name}"
-        no_decay = p.ndim <= 1 or "norm" in name or name.endswith(".bias")
-        groups.setdefault((backbone, no_decay), []).append(p)
+        spared = bool(_NORM.search(name))
+        if no_decay == "norm_and_bias":
+            spared = spared or p.ndim <= 1 or name.endswith(".bias")
+        groups.setdefault((backbone, spared), []).append(p)
     return [{"params": ps, "lr": lr * (backbone_factor if bb else 1.0), "weight_decay": 0.0 if nd else weight_decay,
              "name": f"{'backbone' if bb else 'rest'}{'/no_decay' if nd else ''}"}
             for (bb, nd), ps in sorted(groups.items())]
@@ -78,6 +93,8 @@ def parameter_groups(model, lr: float, backbone_factor: float, weight_decay: flo
 
 class DetectorTask:
     """RT-DETRv2 for the shared loop."""
+
+    model_type = "rt_detr_v2"
 
     def __init__(self, cfg: DetectorConfig):
         self.cfg = cfg
@@ -93,6 +110,9 @@ class DetectorTask:
             data, gt_file, images_root = e.open(c.build)
             self.eval_sets[e.key] = (DetectionDataset(data, c.input_size, images_root=images_root, resize=c.resize,
                                                       augment=None, dont_care="background"), gt_file, None)
+
+    def eval_images(self) -> list[tuple[str, Any, Any]]:
+        return [(key, ds.persons, ds.images) for key, (ds, _, _) in self.eval_sets.items()]
 
     @property
     def has_eval(self) -> bool:
@@ -130,7 +150,8 @@ class DetectorTask:
         return out.loss, out.loss_dict
 
     def parameter_groups(self, model) -> list[dict]:
-        return parameter_groups(model, self.cfg.lr, self.cfg.backbone_lr_factor, self.cfg.weight_decay)
+        return parameter_groups(model, self.cfg.lr, self.cfg.backbone_lr_factor, self.cfg.weight_decay,
+                                self.cfg.no_decay)
 
     def evaluate(self, model, folder: Path) -> tuple[float | None, dict[str, Any]]:
         if not self.cfg.eval:

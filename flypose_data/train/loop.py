@@ -15,10 +15,11 @@ from __future__ import annotations
 import copy
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -98,6 +99,10 @@ class Task(Protocol):
 
     def check_eval_sets(self) -> None: ...
 
+    def eval_images(self) -> list[tuple[str, Any, Any]]: ...  # (set name, PersonSet, locator), after check_eval_sets
+
+    model_type: str                              # the checkpoint kind it takes ('rt_detr_v2', 'vitpose')
+
     @property
     def has_eval(self) -> bool: ...              # False: no per-epoch evaluation (no 'eval' sets)
 
@@ -136,6 +141,7 @@ class TrainResult:
     best_score: float | None
     tables: list[Path]
     log: Path
+    steps_this_run: int = 0   # steps trained by this call (a resume continues the run's count)
 
 
 def schedule(warmup_steps: int, steps_per_epoch: int, milestones: list[int], gamma: float):
@@ -149,67 +155,126 @@ def schedule(warmup_steps: int, steps_per_epoch: int, milestones: list[int], gam
     return factor
 
 
-def run_training(task: Task, resume: bool = False, progress: bool = False, eval_only: bool = False) -> TrainResult:
+def _notify(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def _say(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def run_training(task: Task, resume: bool = False, progress: bool = False, eval_only: bool = False,
+                 notify: Callable[[str], None] = _notify, say: Callable[[str], None] | None = _say) -> TrainResult:
+    """Train (or with `eval_only` score) `task`. Every input is checked before the first step: the
+    run folder, the starting checkpoint's kind, the eval sets and their images, the train set (it
+    must hold a person) and its images on disk. An image found damaged while training (truncated,
+    undecodable) is skipped, passed to `notify` and counted in the log, whatever the worker count."""
     import torch
     from accelerate import Accelerator
     from tqdm import tqdm
-    from .models import quiet_hub_bars
+    from .models import checkpoint_kind, quiet_hub_bars
 
     quiet_hub_bars()
     cfg = task.cfg
     out = cfg.output
     last_dir, best_dir = out / "checkpoints" / "last", out / "checkpoints" / "best"
-    if resume and not (last_dir / "trainer_state.pt").is_file():
-        raise FlyposeError(f"--resume: no checkpoint in {last_dir}; train without --resume first")
-    if not resume and not eval_only and (out / "log.jsonl").exists():
-        raise FlyposeError(f"{out} holds an earlier run (log.jsonl); pass --resume to continue it, or choose "
-                           "another 'output'")
+    log_path = out / "log.jsonl"
+    has_checkpoint = (last_dir / "trainer_state.pt").is_file()
+    start_over = False
+    if not eval_only:
+        if resume and not has_checkpoint and not log_path.exists():
+            raise FlyposeError(f"--resume: no checkpoint in {last_dir}; train without --resume first")
+        if not has_checkpoint and log_path.exists():
+            start_over = True  # killed before its first checkpoint: nothing to continue, nothing to lose
+        elif not resume and log_path.exists():
+            raise FlyposeError(f"{out} holds an earlier run (log.jsonl); pass --resume to continue it, or choose "
+                               "another 'output'")
+    if cfg.checkpoint is not None:
+        kind = checkpoint_kind(cfg.checkpoint, "model.checkpoint")
+        if kind != task.model_type:
+            raise FlyposeError(f"{cfg.path}: model.checkpoint {cfg.checkpoint} is a {kind} checkpoint; this training "
+                               f"takes a {task.model_type} one")
     task.check_eval_sets()  # a wrong set name is an error before any step
+    for name, persons, images in task.eval_images():
+        _check_images_exist(persons, images, f"eval set {name!r}")
     if eval_only:
         score, entry = task.evaluate(task.build_model(cfg.checkpoint), out / "epoch-000")
         return TrainResult(out, 0, 0, score, [p for p in [entry.get("table")] if p], out / "epoch-000")
+    train_set = task.train_dataset()
+    if not len(train_set) or not (train_set.persons.iscrowd == 0).any():
+        raise FlyposeError(f"{cfg.path}: the train set {cfg.train!r} has no person to train on (only don't-care "
+                           "regions, or no annotation); check the recipe's filters")
+    _check_images_exist(train_set.persons, train_set.images, f"train set {cfg.train!r}")
+    resume = resume and not start_over
+    if start_over:
+        notify(f"{out}: an earlier run left log.jsonl but no checkpoint (killed before its first epoch ended?): "
+               "starting over")
+        log_path.unlink()
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     mixed = cfg.mixed_precision if cfg.mixed_precision != "auto" else ("bf16" if torch.cuda.is_available() else "no")
     accelerator = Accelerator(mixed_precision=mixed, cpu=cfg.device == "cpu")
-    train_set = task.train_dataset()
-    if not len(train_set):
-        raise FlyposeError(f"{cfg.path}: the train set {cfg.train!r} has nothing to train on")
-    model = task.build_model(last_dir if resume else cfg.checkpoint)  # its architecture; raw weights below
-    state = torch.load(last_dir / "trainer_state.pt", weights_only=False) if resume else None
-    if state is not None:
-        model.load_state_dict(state["model"])  # the raw weights (the folder holds the EMA's)
+    # built as the run began (from model.checkpoint or at model.size), then given the checkpoint's raw
+    # weights: a model built from the checkpoint folder itself steps differently in the last bits
+    model = task.build_model(cfg.checkpoint)
+    state = _load_state(last_dir / "trainer_state.pt", model) if resume else None
     optimizer = torch.optim.AdamW(task.parameter_groups(model), lr=cfg.lr)
     generator = torch.Generator().manual_seed(cfg.seed)
-    loader = torch.utils.data.DataLoader(train_set, batch_size=cfg.batch_size, shuffle=True, collate_fn=task.collate,
-                                         num_workers=cfg.num_workers, generator=generator, drop_last=False)
+    loader = torch.utils.data.DataLoader(_SkipDamaged(train_set), batch_size=cfg.batch_size, shuffle=True,
+                                         collate_fn=_CollateGood(task.collate), num_workers=cfg.num_workers,
+                                         generator=generator, drop_last=False)
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, schedule(cfg.warmup_steps, len(loader), cfg.lr_milestones, cfg.lr_gamma))
     model, optimizer, loader, scheduler = accelerator.prepare(model, optimizer, loader, scheduler)
     ema = EMA(accelerator.unwrap_model(model), cfg.ema_decay, cfg.ema_warmup_steps) if cfg.ema_decay else None
-    step, start_epoch, best = 0, 0, None
+    step, start_epoch, skip_batches, best = 0, 0, 0, None
     if state is not None:
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
+        try:
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
+            generator.set_state(state["generator"])
+            if ema is not None and state.get("ema") is not None:
+                ema.module.load_state_dict(state["ema"])
+                ema.updates = state["ema_updates"]
+            _set_rng_state(state.get("rng"))
+        except Exception as exc:  # torch's own ValueError/RuntimeError/KeyError on a state of another run
+            raise FlyposeError(f"{last_dir / 'trainer_state.pt'}: does not fit this run ({_first_line(exc)}); "
+                               "continue with the config it was trained with, or start over in another "
+                               "'output'") from None
         step, start_epoch, best = state["step"], state["epoch"], state.get("best")
-        generator.set_state(state["generator"])
-        if ema is not None and state.get("ema") is not None:
-            ema.module.load_state_dict(state["ema"])
-            ema.updates = state["ema_updates"]
-    log_path = out / "log.jsonl"
+        skip_batches = int(state.get("batches_done", 0))
+        _truncate_log(log_path, step)
     out.mkdir(parents=True, exist_ok=True)
     tables: list[Path] = []
+    first_step = step
     epochs_done = start_epoch
     done = cfg.max_steps is not None and step >= cfg.max_steps
+    per_epoch = len(loader)
+    every = max(1, min(50, per_epoch // 4 or 1))  # progress lines when there is no terminal to draw a bar on
     with open(log_path, "a", encoding="utf-8") as log:
         for epoch in range(start_epoch, cfg.epochs):
             if done:
                 break
+            # The epoch's sample order comes from `generator` as it is now; a checkpoint taken inside
+            # the epoch keeps this state, so a resume draws the same order and skips what was done.
+            epoch_generator = generator.get_state()
             train_set.set_epoch(epoch)
             model.train()
-            bar = tqdm(loader, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False)
+            batches = accelerator.skip_first_batches(loader, skip_batches) if skip_batches else loader
+            batches_done = skip_batches
+            skip_batches = 0
+            bar = tqdm(batches, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False,
+                       initial=batches_done, total=per_epoch)
             t0 = time.perf_counter()
-            for batch in bar:
+            skipped: list[str] = []
+            for batch, damaged in bar:
+                batches_done += 1
+                for message in damaged:
+                    if message not in skipped:
+                        skipped.append(message)
+                        notify(f"skipped a damaged image while training: {message}")
+                if batch is None:  # every image of this batch was damaged
+                    continue
                 loss, terms = task.loss(model, batch)
                 accelerator.backward(loss)
                 if cfg.clip_grad_norm:
@@ -228,34 +293,171 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                     log.write(json.dumps(entry) + "\n")
                     log.flush()
                     bar.set_postfix(loss=f"{entry['loss']:.3f}")
+                if not progress and say is not None and accelerator.is_main_process and step % every == 0:
+                    say(f"epoch {epoch + 1}/{cfg.epochs}, batch {batches_done}/{per_epoch}, step {step}: "
+                        f"loss {float(loss.detach()):.4f} ({time.perf_counter() - t0:.2f} s/step)")
                 t0 = time.perf_counter()
                 if cfg.max_steps is not None and step >= cfg.max_steps:
                     done = True
                     break
-            epochs_done = epoch + 1
+            inside = batches_done < per_epoch  # stopped by max_steps before the epoch's end
+            epochs_done = epoch if inside else epoch + 1
+            if skipped and accelerator.is_main_process:
+                log.write(json.dumps({"epoch": epoch + 1, "step": step, "skipped_images": skipped}) + "\n")
+                log.flush()
             raw = accelerator.unwrap_model(model)
             scored = ema.module if ema is not None else raw
             if accelerator.is_main_process:
                 score = None
                 folder = out / f"epoch-{epoch + 1:03d}"
+                rng = _rng_state()  # evaluation draws from the global generators: training's are put back
                 if task.has_eval:
-                    score, entry = task.evaluate(scored, folder)
+                    with torch.random.fork_rng(devices=[]):
+                        score, entry = task.evaluate(scored, folder)
+                    _set_rng_state(rng)
                     if entry.get("table"):
                         tables.append(entry["table"])
-                    log.write(json.dumps({"epoch": epoch + 1, "step": step, "eval": entry["eval"]}) + "\n")
+                    log.write(json.dumps({"epoch": epoch + 1, "step": step, "eval": entry["eval"],
+                                          **({"partial_epoch": True} if inside else {})}) + "\n")
                     log.flush()
-                saved = dict(optimizer=optimizer, scheduler=scheduler, generator=generator, ema=ema, raw=raw,
-                             step=step, epoch=epoch + 1, contract=task.inference_contract())
+                if say is not None and not progress:
+                    say(f"epoch {epoch + 1}/{cfg.epochs} {'stopped at max_steps' if inside else 'done'}: step {step}"
+                        + (f", weighted AP {score:.4f}" if score is not None else ""))
+                # where a resume starts: the next epoch, or this one's next batch in the same order
+                saved = dict(optimizer=optimizer, scheduler=scheduler, generator=epoch_generator if inside else
+                             generator.get_state(), ema=ema, raw=raw, step=step,
+                             epoch=epoch if inside else epoch + 1, batches_done=batches_done if inside else 0,
+                             rng=rng, contract=task.inference_contract())
                 if score is not None and (best is None or score > best):
                     best = score
                     _save(scored, best_dir, best=best, **saved)
                     write_json(best_dir / "best.json", {"epoch": epoch + 1, "step": step, "score": score})
                 _save(scored, last_dir, best=best, **saved)
-    return TrainResult(output=out, steps=step, epochs=epochs_done, best_score=best, tables=tables, log=log_path)
+    return TrainResult(output=out, steps=step, epochs=epochs_done, best_score=best, tables=tables, log=log_path,
+                       steps_this_run=step - first_step)
+
+
+def _first_line(exc: BaseException) -> str:
+    from .models import _first_line as first
+
+    return first(exc)
+
+
+def _check_images_exist(persons: Any, images: Any, what: str) -> None:
+    """Every image of a set on disk before the first step (a stat each: cheap, where a full decode
+    of every image would cost minutes on a large set; a damaged one is met, and skipped, later)."""
+    missing = []
+    for im in persons.image_records:
+        path = images.path(im["file_name"]) if images is not None else None
+        if path is None or not path.is_file():
+            missing.append(str(path) if path is not None else im["file_name"])
+    if missing:
+        raise FlyposeError(f"{what}: {len(missing)} image(s) missing, the first {missing[0]}; restore them or rebuild "
+                           "the set (nothing was trained)")
+
+
+def _load_state(path: Path, model: Any) -> dict[str, Any]:
+    """trainer_state.pt of checkpoints/last, whole, with the raw weights loaded into `model`."""
+    import torch
+
+    try:
+        state = torch.load(path, weights_only=False)
+    except Exception as exc:  # a truncated or foreign file: pickle's, zipfile's and torch's own errors
+        raise FlyposeError(f"{path}: could not be read ({_first_line(exc)}): the checkpoint is damaged; start over in "
+                           "another 'output', or from checkpoints/best with model.checkpoint") from None
+    missing = [k for k in ("model", "optimizer", "scheduler", "step", "epoch", "generator")
+               if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise FlyposeError(f"{path}: holds no {', '.join(missing)}: not a whole trainer state; start over in another "
+                           "'output', or from checkpoints/best with model.checkpoint")
+    try:
+        model.load_state_dict(state["model"])  # the raw weights (the folder holds the EMA's)
+    except Exception as exc:
+        raise FlyposeError(f"{path}: its weights do not fit the model ({_first_line(exc)})") from None
+    return state
+
+
+def _truncate_log(log_path: Path, step: int) -> None:
+    """The log as of the checkpoint being resumed: the lines a killed run wrote after it go, so the
+    log reads as one run (no step twice)."""
+    if not log_path.is_file():
+        return
+    kept = []
+    for line in log_path.read_text(encoding="utf-8").splitlines():
+        try:
+            entry = json.loads(line)
+        except ValueError:
+            continue  # a line cut by the kill
+        if isinstance(entry, dict) and entry.get("step", 0) <= step:
+            kept.append(line)
+    from ..io import atomic_write_bytes
+
+    atomic_write_bytes(log_path, "".join(f"{line}\n" for line in kept).encode())
+
+
+class _Damaged:
+    """What a training sample is when its image could not be read: the reason, for the loop."""
+
+    def __init__(self, message: str):
+        self.message = message
+
+
+class _SkipDamaged:
+    """The train set, with a damaged image's sample turned into `_Damaged` (in the loader's worker,
+    where the read happens), so that any worker count skips and names it the same way."""
+
+    def __init__(self, dataset: Any):
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> Any:
+        try:
+            return self.dataset[index]
+        except FlyposeError as exc:
+            return _Damaged(str(exc))
+
+
+class _CollateGood:
+    """The task's collate over a batch's readable samples: (batch or None, the damaged ones' reasons)."""
+
+    def __init__(self, collate: Callable[[list], Any]):
+        self.collate = collate
+
+    def __call__(self, samples: list) -> tuple[Any, list[str]]:
+        good = [s for s in samples if not isinstance(s, _Damaged)]
+        return (self.collate(good) if good else None), [s.message for s in samples if isinstance(s, _Damaged)]
+
+
+def _rng_state() -> dict[str, Any]:
+    """The global generators training draws from (RT-DETR's denoising queries use torch's)."""
+    import random
+
+    import torch
+
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: dict[str, Any] | None) -> None:
+    import random
+
+    import torch
+
+    if not state:
+        return
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 def _save(model, folder: Path, *, optimizer, scheduler, generator, ema, raw, step: int, epoch: int, best,
-          contract: dict[str, Any]) -> None:
+          contract: dict[str, Any], batches_done: int = 0, rng: dict[str, Any] | None = None) -> None:
     """A save_pretrained folder (the evaluated weights: the EMA's when on) with its image processor
     and inference contract (train.contract), plus the state to resume, written beside and moved in
     last, so a kill leaves the previous checkpoint whole."""
@@ -267,12 +469,21 @@ def _save(model, folder: Path, *, optimizer, scheduler, generator, ema, raw, ste
 
     tmp = folder.with_name(f".{folder.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    model.save_pretrained(tmp)
-    save_contract(tmp, contract)
-    torch.save({"model": raw.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
-                "step": step, "epoch": epoch, "best": best, "generator": generator.get_state(),
-                "ema": ema.module.state_dict() if ema is not None else None,
-                "ema_updates": ema.updates if ema is not None else 0}, tmp / "trainer_state.pt")
+    try:
+        model.save_pretrained(tmp)
+        save_contract(tmp, contract)
+        # epoch: the epoch a resume starts in; batches_done: how many of its batches are done;
+        # generator: the loader's generator as that epoch began (so the same order is drawn)
+        torch.save({"model": raw.state_dict(), "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(), "step": step, "epoch": epoch, "best": best,
+                    "batches_done": batches_done, "generator": generator, "rng": rng,
+                    "ema": ema.module.state_dict() if ema is not None else None,
+                    "ema_updates": ema.updates if ema is not None else 0}, tmp / "trainer_state.pt")
+    except Exception as exc:  # disk full, a file-size limit: OSError, or safetensors' own error
+        shutil.rmtree(tmp, ignore_errors=True)
+        kept = f"the previous {folder.name} checkpoint is whole" if folder.exists() else "no checkpoint was kept"
+        raise FlyposeError(f"{folder}: the checkpoint of epoch {epoch} could not be written ({_first_line(exc)}); "
+                           f"{kept}; free space (or raise the limit) and --resume") from None
     old = folder.with_name(f".{folder.name}.old")
     shutil.rmtree(old, ignore_errors=True)
     if folder.exists():

@@ -69,7 +69,20 @@ def from_local(model_class, checkpoint: str | Path):
     """`model_class` from a local save_pretrained folder (checked first), never from a hub."""
     checkpoint_kind(checkpoint)
     quiet_hub_bars()
-    return model_class.from_pretrained(Path(checkpoint), local_files_only=True)
+    try:
+        return model_class.from_pretrained(Path(checkpoint), local_files_only=True)
+    except FlyposeError:
+        raise
+    except Exception as exc:  # safetensors, torch and transformers each raise their own
+        weights = sorted(p.name for p in Path(checkpoint).glob("*.safetensors")) or ["its weights"]
+        raise FlyposeError(f"{checkpoint}: {', '.join(weights)} could not be read ({_first_line(exc)}): a damaged "
+                           "or incomplete checkpoint; use another (checkpoints/best, checkpoints/last) or "
+                           "train again") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0][:200]}" if text else type(exc).__name__
 
 
 def parameter_count(model) -> int:

@@ -48,15 +48,27 @@ def _wrappers():
     return DetectorGraph, PoseGraph
 
 
-def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int = 1280, opset: int = 17) -> dict:
-    """Export and verify; returns the check's figures (max absolute differences)."""
+def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int | None = None, opset: int = 17) -> dict:
+    """Export and verify; returns the check's figures (max absolute differences). `input_size` is
+    the detector's square input (1280, the released model's, by default; a multiple of 32); a
+    pose model's is fixed at 256x192."""
     import onnxruntime as ort
     import torch
 
+    from ..io import check_outside
     from .models import checkpoint_kind
 
     checkpoint, out = Path(checkpoint), Path(out)
+    check_outside({"-o": out}, {"CHECKPOINT": checkpoint})
     kind = checkpoint_kind(checkpoint, "export onnx")
+    if kind == "vitpose" and input_size is not None:
+        raise FlyposeError(f"--input-size is the detector's; {checkpoint} is a pose (vitpose) checkpoint, whose "
+                           "input is fixed at 256x192: leave --input-size out")
+    if input_size is None:
+        input_size = 1280
+    if input_size < 32 or input_size % 32:
+        raise FlyposeError(f"--input-size {input_size}: the detector takes a multiple of 32 (its backbone's stride), "
+                           "e.g. 640 or 1280")
     detector_graph, pose_graph = _wrappers()
     rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():

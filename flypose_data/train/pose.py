@@ -384,6 +384,13 @@ class PoseEvalSpec(EvalSpec):
     det_score_threshold: float = 0.0
 
 
+# ViTPose-S 256x192 (ViTAE-Transformer/ViTPose ViTPose_small_coco_256x192.py; mmpose 1.x
+# td-hm_ViTPose-small_8xb64-210e_coco-256x192.py): AdamW 5e-4, weight decay 0.1, grad clip 1.0,
+# 500 linear warm-up steps, steps at epochs 170 and 200 (x 0.1).
+POSE_RECIPE = {"lr": 5e-4, "weight_decay": 0.1, "clip_grad_norm": 1.0, "warmup_steps": 500,
+               "lr_milestones": [170, 200], "lr_gamma": 0.1}
+
+
 @dataclass
 class PoseConfig(TrainConfig):
     """A pose training config (schemas/train-pose.schema.json)."""
@@ -400,7 +407,7 @@ class PoseConfig(TrainConfig):
     rotate_limit: float = 40.0
     shift_limit: float = 0.16
     half_body_p: float = 0.3
-    layer_decay: float = 0.9
+    layer_decay: float = 0.8       # ViTPose-S in both ViTPose's repository and mmpose 1.x
     flip_test: bool = True
     keypoint_threshold: float = 0.2
     nms_oks: float | None = 0.9
@@ -411,7 +418,8 @@ class PoseConfig(TrainConfig):
         path = Path(path)
         data = read_checked_yaml(path, "train-pose")
         base = path.resolve().parent
-        common = TrainConfig.common({**data, "augment": None}, path, None, False)
+        # the optimiser keys a config leaves out are the ViTPose-S 256x192 recipe's, not the detector's
+        common = TrainConfig.common({**POSE_RECIPE, **data, "augment": None}, path, None, False)
         common["model_size"] = common["model_size"] or "s"
         own = {k: data[k] for k in ("padding", "sigma", "downscale_mode", "downscale_p", "rotate_limit",
                                     "shift_limit", "half_body_p", "layer_decay", "flip_test", "keypoint_threshold",
@@ -445,6 +453,11 @@ class PoseTask:
 
         return pose_contract(self.cfg.padding)
 
+    model_type = "vitpose"
+
+    def eval_images(self) -> list[tuple[str, Any, Any]]:
+        return [(key, persons, images) for key, (persons, images) in self.loaded.items()]
+
     def check_eval_sets(self) -> None:
         """Each evaluation set opened and read once (not every epoch), and its boxes found."""
         self.eval_sets = {e.key: e.open(self.cfg.build) for e in self.cfg.eval}
@@ -454,7 +467,13 @@ class PoseTask:
             if e.detections is not None:
                 if not e.detections.is_file():
                     raise FlyposeError(f"{self.cfg.path}: detections {e.detections} of set {e.name!r} not found")
-                self.detections[e.key] = read_json(e.detections)
+                found = read_json(e.detections)
+                if not isinstance(found, list) or not all(isinstance(r, dict) and "bbox" in r for r in found):
+                    what = "a COCO dataset" if isinstance(found, dict) and "images" in found else "not a results list"
+                    raise FlyposeError(f"{self.cfg.path}: detections {e.detections} of set {e.name!r} is {what}; give "
+                                       "COCO box results (a json list of {image_id, bbox, score}), e.g. from "
+                                       "'flypose-data predict SET.json --detector D'")
+                self.detections[e.key] = found
             elif e.detector is not None:  # the boxes of a trained detector, predicted once
                 from .detector import predict_set
                 from .models import build_detector
