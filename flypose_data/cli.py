@@ -427,6 +427,8 @@ def _train(kind: str, config: Path, resume: bool, eval_only: bool) -> None:
     else:
         from .train.pose import train_pose as run
     res = run(config, resume=resume, progress=sys.stderr.isatty(), eval_only=eval_only)
+    if os.environ.get("RANK", "0") != "0":
+        return  # under torchrun / accelerate launch the main process says what was done
     if eval_only:
         click.echo(f"scored the starting model; log {res.log}")
     elif res.steps_this_run != res.steps:

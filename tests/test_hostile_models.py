@@ -188,11 +188,23 @@ def _more(config: Path, **change) -> Path:
     return config
 
 
-def test_resume_from_a_truncated_weights_file_is_one_line(finished_run):
+def test_a_truncated_weights_file_is_one_line_and_resume_does_not_need_it(finished_run, tmp_path):
+    from flypose_data.train.models import build_detector
+
     config, run_dir = finished_run
     weights = run_dir / "checkpoints/last/model.safetensors"
     truncate(weights)
-    refused(["train", "detector", _more(config, epochs=2, max_steps=4), "--resume"], "model.safetensors")
+    # a model started from it, or exported: one line naming the file
+    (tmp_path / "other").mkdir()
+    start = train_config(tmp_path / "other", Path(yaml.safe_load(config.read_text())["build"]),
+                         model={"checkpoint": str(run_dir / "checkpoints/last")})
+    refused(["train", "detector", start], "model.safetensors")
+    refused(["export", "onnx", run_dir / "checkpoints/last", "-o", tmp_path / "d.onnx", "--input-size", "64"],
+            "model.safetensors")
+    # --resume reads the raw weights and the EMA from trainer_state.pt, and writes the folder again
+    res = run(["train", "detector", _more(config, epochs=2, max_steps=4), "--resume"])
+    assert res.exit_code == 0, res.output
+    build_detector(checkpoint=run_dir / "checkpoints/last")
 
 
 @pytest.mark.parametrize("damage", ["truncated", "no optimizer"])
@@ -227,16 +239,17 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path, own_buil
 def test_after_a_kill_the_resumed_log_reads_as_one_run(finished_run):
     config, run_dir = finished_run
     log_path = run_dir / "log.jsonl"
-    # killed in epoch 2, after two logged steps and before its checkpoint
+    # killed after its checkpoint: two more steps logged that the checkpoint does not hold
     with open(log_path, "a") as log:
         for step in (3, 4):
             log.write(json.dumps({"step": step, "epoch": 2, "loss": 123.0}) + "\n")
-    res = run(["train", "detector", _more(config, epochs=2, max_steps=4), "--resume"])
+    res = run(["train", "detector", _more(config, epochs=2, max_steps=None), "--resume"])
     assert res.exit_code == 0, res.output
     log = [json.loads(line) for line in log_path.read_text().splitlines()]
-    assert [e["step"] for e in log if "loss" in e] == [1, 2, 3, 4]
+    steps = [e["step"] for e in log if "loss" in e]
+    assert steps == list(range(1, len(steps) + 1)) and len(steps) > 4  # every step once, in order
     assert all(e.get("loss") != 123.0 for e in log)
-    assert [e["epoch"] for e in log if "eval" in e] == [1, 2]
+    assert [e["epoch"] for e in log if "eval" in e and not e.get("partial_epoch")] == [1, 2]
 
 
 def test_a_checkpoint_save_that_fails_is_one_line_and_leaves_no_temp_folder(tmp_path, own_build):

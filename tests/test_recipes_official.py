@@ -82,3 +82,29 @@ def test_a_pose_config_without_optimiser_keys_gets_the_pose_recipe(tmp_path):
     assert (cfg.lr, cfg.weight_decay, cfg.clip_grad_norm, cfg.warmup_steps) == (
         official["lr"], official["weight_decay"], official["clip_grad_norm"], official["warmup_steps"])
     assert cfg.layer_decay == official["layer_decay"]
+
+
+def test_the_preset_names_the_configs_know_are_the_augment_module_s():
+    from flypose_data.augment import PRESETS
+    from flypose_data.train.loop import PRESET_NAMES
+
+    assert set(PRESET_NAMES) == set(PRESETS)
+
+
+def test_a_run_folder_refusal_comes_before_torch_is_imported(tmp_path, built_sample):
+    import subprocess
+    import sys
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "log.jsonl").write_text("{}\n")
+    (run / "checkpoints/last").mkdir(parents=True)
+    (run / "checkpoints/last/trainer_state.pt").write_bytes(b"")  # a run with a checkpoint
+    cfg = tmp_path / "t.yaml"
+    cfg.write_text(yaml.safe_dump({"name": "t", "build": str(built_sample), "train": "train", "output": str(run),
+                                   "model": {"size": "tiny"}, "input_size": 64}))
+    code = ("import sys; from flypose_data.train.detector import train_detector\n"
+            "try:\n    train_detector(sys.argv[1])\nexcept Exception as exc:\n    print(type(exc).__name__, exc)\n"
+            "print('torch imported' if 'torch' in sys.modules else 'torch not imported')")
+    out = subprocess.run([sys.executable, "-c", code, str(cfg)], capture_output=True, text=True, timeout=120).stdout
+    assert "holds an earlier run" in out and "torch not imported" in out, out

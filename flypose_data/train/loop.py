@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -74,10 +75,13 @@ class TrainConfig:
                 **{k: data[k] for k in COMMON_KEYS if k in data}}
 
 
-def preset_path(base: Path, name: str) -> str:
-    from ..augment import PRESETS
+# augment.PRESETS' names, here so that reading a config does not import albumentations (and torch):
+# a refusal of the run folder comes before anything heavy (tests/test_recipes_official.py checks)
+PRESET_NAMES = ("aerial_detection", "aerial_pose")
 
-    return name if name in PRESETS else str((base / name).resolve())
+
+def preset_path(base: Path, name: str) -> str:
+    return name if name in PRESET_NAMES else str((base / name).resolve())
 
 
 class Task(Protocol):
@@ -155,6 +159,18 @@ def schedule(warmup_steps: int, steps_per_epoch: int, milestones: list[int], gam
     return factor
 
 
+def cpu_threads(num_workers: int, cores: int | None = None) -> int | None:
+    """Torch's intra-op threads for CPU training: the cores less those the data loading needs (the
+    main process's own loading, or the workers), at least 1; None where the user set
+    OMP_NUM_THREADS (theirs is kept). Torch's default, every core, oversubscribes them: on this
+    project's 2-core machine the sample detector config took 30 s with it and 19 s with one thread
+    while another process was busy (18.6 s and 15.5 s on a quiet machine)."""
+    if os.environ.get("OMP_NUM_THREADS"):
+        return None
+    cores = cores or os.cpu_count() or 1
+    return max(1, cores - max(num_workers, 1))
+
+
 def _notify(message: str) -> None:
     print(f"warning: {message}", file=sys.stderr, flush=True)
 
@@ -169,18 +185,13 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
     run folder, the starting checkpoint's kind, the eval sets and their images, the train set (it
     must hold a person) and its images on disk. An image found damaged while training (truncated,
     undecodable) is skipped, passed to `notify` and counted in the log, whatever the worker count."""
-    import torch
-    from accelerate import Accelerator
-    from tqdm import tqdm
-    from .models import checkpoint_kind, quiet_hub_bars
-
-    quiet_hub_bars()
     cfg = task.cfg
     out = cfg.output
     last_dir, best_dir = out / "checkpoints" / "last", out / "checkpoints" / "best"
     log_path = out / "log.jsonl"
     has_checkpoint = (last_dir / "trainer_state.pt").is_file()
     start_over = False
+    # the run folder first, before torch is even imported: a refusal here takes no time
     if not eval_only:
         if resume and not has_checkpoint and not log_path.exists():
             raise FlyposeError(f"--resume: no checkpoint in {last_dir}; train without --resume first")
@@ -189,6 +200,12 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
         elif not resume and log_path.exists():
             raise FlyposeError(f"{out} holds an earlier run (log.jsonl); pass --resume to continue it, or choose "
                                "another 'output'")
+    import torch
+    from accelerate import Accelerator
+    from tqdm import tqdm
+    from .models import checkpoint_kind, quiet_hub_bars
+
+    quiet_hub_bars()
     if cfg.checkpoint is not None:
         kind = checkpoint_kind(cfg.checkpoint, "model.checkpoint")
         if kind != task.model_type:
@@ -206,14 +223,23 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                            "regions, or no annotation); check the recipe's filters")
     _check_images_exist(train_set.persons, train_set.images, f"train set {cfg.train!r}")
     resume = resume and not start_over
-    if start_over:
-        notify(f"{out}: an earlier run left log.jsonl but no checkpoint (killed before its first epoch ended?): "
-               "starting over")
-        log_path.unlink()
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     mixed = cfg.mixed_precision if cfg.mixed_precision != "auto" else ("bf16" if torch.cuda.is_available() else "no")
-    accelerator = Accelerator(mixed_precision=mixed, cpu=cfg.device == "cpu")
+    # a machine without a GPU is a CPU run, DDP over gloo under torchrun included
+    accelerator = Accelerator(mixed_precision=mixed,
+                              cpu=cfg.device == "cpu" or (cfg.device == "auto" and not torch.cuda.is_available()))
+    if start_over and accelerator.is_main_process:
+        notify(f"{out}: an earlier run left log.jsonl but no checkpoint (killed before its first epoch ended?): "
+               "starting over")
+        log_path.unlink(missing_ok=True)
+    if accelerator.device.type == "cpu":
+        threads = cpu_threads(cfg.num_workers)
+        if threads is not None:
+            torch.set_num_threads(threads)
+            if say is not None:
+                say(f"CPU training: {threads} torch thread(s) on {os.cpu_count()} core(s) beside "
+                    f"{cfg.num_workers} loader worker(s) (OMP_NUM_THREADS overrides)")
     # built as the run began (from model.checkpoint or at model.size), then given the checkpoint's raw
     # weights: a model built from the checkpoint folder itself steps differently in the last bits
     model = task.build_model(cfg.checkpoint)
@@ -243,7 +269,9 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                                "'output'") from None
         step, start_epoch, best = state["step"], state["epoch"], state.get("best")
         skip_batches = int(state.get("batches_done", 0))
-        _truncate_log(log_path, step)
+        if accelerator.is_main_process:
+            _truncate_log(log_path, step)
+    accelerator.wait_for_everyone()  # the log as the main process left it, before anyone appends
     out.mkdir(parents=True, exist_ok=True)
     tables: list[Path] = []
     first_step = step
@@ -267,8 +295,10 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                        initial=batches_done, total=per_epoch)
             t0 = time.perf_counter()
             skipped: list[str] = []
-            for batch, damaged in bar:
+            seen: list[int] = []
+            for batch, damaged, indices in bar:
                 batches_done += 1
+                seen += indices
                 for message in damaged:
                     if message not in skipped:
                         skipped.append(message)
@@ -302,8 +332,16 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                     break
             inside = batches_done < per_epoch  # stopped by max_steps before the epoch's end
             epochs_done = epoch if inside else epoch + 1
-            if skipped and accelerator.is_main_process:
-                log.write(json.dumps({"epoch": epoch + 1, "step": step, "skipped_images": skipped}) + "\n")
+            # which samples each process trained on (DDP shards the loader: they should not overlap)
+            from accelerate.utils import gather_object
+
+            per_process = gather_object([seen]) if accelerator.num_processes > 1 else [seen]
+            if accelerator.is_main_process:
+                everything = [i for part in per_process for i in part]
+                log.write(json.dumps({"epoch": epoch + 1, "step": step, "processes": accelerator.num_processes,
+                                      "samples_per_process": [len(p) for p in per_process],
+                                      "distinct_samples": len(set(everything)), "samples": len(train_set),
+                                      **({"skipped_images": skipped} if skipped else {})}) + "\n")
                 log.flush()
             raw = accelerator.unwrap_model(model)
             scored = ema.module if ema is not None else raw
@@ -333,6 +371,7 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                     _save(scored, best_dir, best=best, **saved)
                     write_json(best_dir / "best.json", {"epoch": epoch + 1, "step": step, "score": score})
                 _save(scored, last_dir, best=best, **saved)
+            accelerator.wait_for_everyone()  # DDP: the others wait while the main process scores and saves
     return TrainResult(output=out, steps=step, epochs=epochs_done, best_score=best, tables=tables, log=log_path,
                        steps_this_run=step - first_step)
 
@@ -414,20 +453,23 @@ class _SkipDamaged:
 
     def __getitem__(self, index: int) -> Any:
         try:
-            return self.dataset[index]
+            return index, self.dataset[index]
         except FlyposeError as exc:
-            return _Damaged(str(exc))
+            return index, _Damaged(str(exc))
 
 
 class _CollateGood:
-    """The task's collate over a batch's readable samples: (batch or None, the damaged ones' reasons)."""
+    """The task's collate over a batch's readable samples: (batch or None, the damaged ones'
+    reasons, the sample indices: which samples each process saw, for the epoch's log line)."""
 
     def __init__(self, collate: Callable[[list], Any]):
         self.collate = collate
 
-    def __call__(self, samples: list) -> tuple[Any, list[str]]:
+    def __call__(self, items: list) -> tuple[Any, list[str], list[int]]:
+        samples = [s for _, s in items]
         good = [s for s in samples if not isinstance(s, _Damaged)]
-        return (self.collate(good) if good else None), [s.message for s in samples if isinstance(s, _Damaged)]
+        return ((self.collate(good) if good else None), [s.message for s in samples if isinstance(s, _Damaged)],
+                [i for i, _ in items])
 
 
 def _rng_state() -> dict[str, Any]:
