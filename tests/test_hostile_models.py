@@ -31,9 +31,6 @@ from flypose_data.cli import main
 
 from .conftest import write_image
 
-pytest.importorskip("torch")
-pytest.importorskip("transformers")
-
 
 def run(args: list[str]):
     res = CliRunner().invoke(main, [str(a) for a in args])
@@ -461,7 +458,6 @@ def test_report_never_writes_over_its_data(built_sample, tmp_path):
 
 
 def test_inspect_checks_its_inputs_before_it_replaces_an_existing_dataset(built_sample, tmp_path):
-    pytest.importorskip("fiftyone")
     from flypose_data.inspection import import_fiftyone
 
     name = "flypose-hostile-keep"

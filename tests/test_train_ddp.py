@@ -11,11 +11,7 @@ import socket
 import subprocess
 import sys
 
-import pytest
 import yaml
-
-pytest.importorskip("torch")
-pytest.importorskip("transformers")
 
 
 def test_two_processes_on_the_cpu_share_each_epoch_and_the_main_one_saves(tmp_path, built_sample):

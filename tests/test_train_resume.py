@@ -8,13 +8,11 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 from click.testing import CliRunner
 
 from flypose_data.cli import main
-
-torch = pytest.importorskip("torch")
-pytest.importorskip("transformers")
 
 
 def _config(tmp_path: Path, built: Path, kind: str, output: str, **extra) -> Path:
