@@ -577,14 +577,9 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
     frames_path.unlink(missing_ok=True)
     results_bytes = dumps_json(res.results)
     atomic_write_bytes(output, results_bytes)
-    about = {}
-    if not is_stream(source) and str(source).lower().endswith(".json"):
-        from .core.identity import KEY, identity
-        from .core.person_set import PersonSet
-
-        about = {KEY: identity(PersonSet.from_coco(source).image_records, source)}  # core.identity
+    # res.meta: a COCO source's set identity (core.identity), so consumers can tell which set these are about
     write_json(frames_path, {"source": source, "frames": res.frames, "dropped_frames": res.dropped_frames,
-                             "results_sha256": hashlib.sha256(results_bytes).hexdigest(), **about}, indent=True)
+                             "results_sha256": hashlib.sha256(results_bytes).hexdigest(), **res.meta}, indent=True)
     done = sum(1 for f in res.frames if "error" not in f)
     fps = done / res.seconds if res.seconds else 0.0
     behind = f", {res.dropped_frames} stream frame(s) dropped while behind" if res.dropped_frames else ""

@@ -27,6 +27,12 @@ def extra_hint(extra: str) -> str:
     return f"pip install '.[{extra}]' in the checkout (pip install 'flypose-data[{extra}]' from a wheel)"
 
 
+def first_line(exc: BaseException) -> str:
+    """A library's exception as one line of a message: its type and the first line of its text."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0][:200]}" if text else type(exc).__name__
+
+
 def shown(value: object, limit: int = 80) -> str:
     """A user's value as a message quotes it: a short repr, however large or deeply nested the
     value (a full repr of a 1000-deep list is a RecursionError, of a huge one a wall of text)."""

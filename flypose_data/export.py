@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .core.built_set import BuiltSet, load_with_images, read_image
+from .core.built_set import BuiltSet, load_with_images, missing_images, read_image
 from .core.person_set import PersonSet
 from .errors import FlyposeError
 from .images import fill_dont_care
@@ -105,16 +105,8 @@ def _loaded_with_images(data: Any, images_root: str | Path | None) -> tuple[Any,
     """The set and its image locator, every image checked to exist before anything is written (a
     link to a missing image would dangle in silence)."""
     persons, images = load_with_images(data, images_root)
-    missing = []
-    for im in persons.image_records:
-        src = images.path(im["file_name"])
-        if src is None:
-            raise FlyposeError(f"image {im['file_name']!r} is absolute, climbs out or holds a NUL byte; refused")
-        if not src.is_file():
-            missing.append(str(src))
-    if missing:
-        raise FlyposeError(f"{persons.source}: {len(missing)} image(s) missing, the first {missing[0]}; nothing "
-                           "written (restore them, or rebuild the set without them)")
+    missing_images(persons, images, str(persons.source),
+                   "nothing written (restore them, or rebuild the set without them)")
     return persons, images
 
 
@@ -184,9 +176,7 @@ def _write_yolo_split(loaded: tuple[Any, Any], out: Path, dont_care: str, copy: 
             lines.append(f"0 {(x + bw / 2) / w:.6f} {(y + bh / 2) / h:.6f} {bw / w:.6f} {bh / h:.6f}")
         n_persons += len(lines)
         atomic_write_bytes(out / "labels" / f"{Path(flat).stem}.txt", ("\n".join(lines) + "\n" if lines else "").encode())
-        src = images.path(im["file_name"])
-        if src is None:
-            raise FlyposeError(f"image {im['file_name']!r} is absolute, climbs out or holds a NUL byte; refused")
+        src = images.path(im["file_name"])  # safe and on disk: _loaded_with_images checked every one
         if regions:
             n_regions += len(regions)
             n_region_images += 1

@@ -63,11 +63,13 @@ def header_size(path: Path) -> tuple[int, int] | None:
     return (int(w), int(h)) if w > 0 and h > 0 else None
 
 
-def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
-    """Decode fully. Returns ((w, h), None) or (None|size, problem) for unreadable/truncated files."""
-    import cv2
-    import numpy as np
+TRUNCATED = "image_truncated: the file ends before the image data does"
+UNDECODABLE = "image_unreadable: the decoder could not read it"
 
+
+def _image_bytes(path: Path) -> tuple[bytes | None, str | None]:
+    """The file's bytes, or what stops them being read (a problem code as the reports give it).
+    Only regular files are opened: a FIFO named like an image would block the read."""
     if os.path.lexists(path) and not os.path.isfile(path):
         return None, "image_unreadable: not a regular file (a FIFO, a device or a folder); not opened"
     try:
@@ -78,16 +80,32 @@ def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
         return None, f"image_unreadable: {exc.strerror}"
     if not data:
         return None, "image_unreadable: the file is empty"
-    truncated = is_truncated(data)
+    return data, None
+
+
+def _imdecode(data: bytes, flags: int):
+    import cv2
+    import numpy as np
+
     try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        return cv2.imdecode(np.frombuffer(data, np.uint8), flags)
     except cv2.error:
-        img = None
+        return None
+
+
+def decode_check(path: Path) -> tuple[tuple[int, int] | None, str | None]:
+    """Decode fully. Returns ((w, h), None) or (None|size, problem) for unreadable/truncated files."""
+    import cv2
+
+    data, problem = _image_bytes(path)
+    if problem is not None:
+        return None, problem
+    img = _imdecode(data, cv2.IMREAD_UNCHANGED)
     size = None if img is None else (int(img.shape[1]), int(img.shape[0]))
-    if truncated:
-        return size, "image_truncated: the file ends before the image data does"
+    if is_truncated(data):
+        return size, TRUNCATED
     if img is None:
-        return None, "image_unreadable: the decoder could not read it"
+        return None, UNDECODABLE
     return size, None
 
 
@@ -103,29 +121,19 @@ def decode_image(path: str | os.PathLike, flags: int | None = None):
     missing, not a regular file, empty, truncated (checked before decoding, so libjpeg's warning
     never reaches the terminal) or undecodable."""
     import cv2
-    import numpy as np
 
     from .errors import FlyposeError
 
     path = Path(path)
-    if os.path.lexists(path) and not os.path.isfile(path):
-        raise FlyposeError(f"{path}: not a regular file (a FIFO, a device or a folder); not opened")
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise FlyposeError(f"{path}: image not found") from None
-    except OSError as exc:
-        raise FlyposeError(f"{path}: image unreadable ({exc.strerror})") from None
-    if not data:
-        raise FlyposeError(f"{path}: image unreadable: the file is empty")
-    if is_truncated(data):
-        raise FlyposeError(f"{path}: image truncated: the file ends before the image data does")
-    try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR if flags is None else flags)
-    except cv2.error:
-        img = None
-    if img is None:
-        raise FlyposeError(f"{path}: image unreadable: the decoder could not read it")
+    data, problem = _image_bytes(path)
+    img = None
+    if problem is None and is_truncated(data):
+        problem = TRUNCATED  # said before decoding: decoding it is what makes libjpeg warn
+    if problem is None:
+        img = _imdecode(data, cv2.IMREAD_COLOR if flags is None else flags)
+        problem = UNDECODABLE if img is None else None
+    if problem is not None:
+        raise FlyposeError(f"{path}: {problem}")
     return img
 
 

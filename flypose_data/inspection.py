@@ -32,7 +32,7 @@ from typing import Any
 from .core.built_set import BuiltSet, load_with_images
 from .core.keypoints import KEYPOINT_NAMES, SKELETON
 from .core.person_set import IMAGE_ATTRIBUTES, PersonSet
-from .errors import FlyposeError
+from .errors import FlyposeError, first_line
 from .io import read_json
 
 GT_FIELD, GT_KP_FIELD = "ground_truth", "ground_truth_keypoints"
@@ -89,7 +89,7 @@ def check_database() -> None:
         n = len(ds)
         ds.delete()
     except Exception as exc:  # fiftyone raises its own ServiceExecutableNotFound, ConnectionFailure, ...
-        raise FlyposeError(f"FiftyOne's database did not start ({type(exc).__name__}: {str(exc).splitlines()[0]}); "
+        raise FlyposeError(f"FiftyOne's database did not start ({first_line(exc)}); "
                            "run 'bash scripts/fiftyone-db.sh'") from None
     print(f"fiftyone-db: the database starts and takes writes ({n} sample written and deleted)")
 

@@ -178,6 +178,22 @@ def read_image(images: ImageLocator, file_name: str):
     return decode_image(path)
 
 
+def missing_images(persons: PersonSet, images: ImageLocator, what: str, consequence: str) -> None:
+    """Refuse a set any of whose images is not on disk (a stat each, no decode), naming how many
+    and the first; a name that is absolute or climbs out is refused as `read_image` refuses it.
+    `what` names the set in the message, `consequence` says what did not happen."""
+    missing = []
+    for im in persons.image_records:
+        path = images.path(im["file_name"])
+        if path is None:
+            raise FlyposeError(f"image {im['file_name']!r} is absolute, climbs out of {images.describe()} or holds a "
+                               "NUL byte; refused")
+        if not path.is_file():
+            missing.append(str(path))
+    if missing:
+        raise FlyposeError(f"{what}: {len(missing)} image(s) missing, the first {missing[0]}; {consequence}")
+
+
 def locate_images(dataset: str | Path | None, images_root: str | Path | None) -> ImageLocator | None:
     """The images of `dataset`: under `images_root` when one is given, else through the manifest
     when `dataset` is a built set's file, else None."""

@@ -42,7 +42,7 @@ class Prediction:
     dropped_frames: int = 0
     seconds: float = 0.0
     kind: str = "bbox"
-    meta: dict[str, Any] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)   # a COCO source's set identity (core.identity)
 
 
 def is_stream(source: str) -> bool:
@@ -50,8 +50,10 @@ def is_stream(source: str) -> bool:
 
 
 def frames_of(source: str | Path, *, images_root: str | Path | None = None, max_frames: int | None = None,
-              with_boxes: bool = False, dropped: list[int] | None = None) -> Iterator[Frame]:
-    """The frames of `source` (see the module notes for what each kind gives)."""
+              with_boxes: bool = False, dropped: list[int] | None = None,
+              about: dict[str, Any] | None = None) -> Iterator[Frame]:
+    """The frames of `source` (see the module notes for what each kind gives). For a COCO source,
+    `about` gets the set's identity (core.identity), from the load the frames come from."""
     text = str(source)
     if is_stream(text) or Path(text).suffix.lower() in VIDEO_EXTS:
         yield from _video(text, max_frames, dropped)
@@ -77,6 +79,10 @@ def frames_of(source: str | Path, *, images_root: str | Path | None = None, max_
         from ..core.built_set import load_with_images, read_image
 
         persons, images = load_with_images(path, images_root)
+        if about is not None:
+            from ..core.identity import KEY, identity
+
+            about[KEY] = identity(persons.image_records, source)
         rows = persons.by_image()
         for n, im in enumerate(persons.image_records):
             if max_frames and n >= max_frames:
@@ -189,10 +195,11 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
     stop = {"now": False}
     previous = signal.signal(signal.SIGINT, lambda *_: stop.update(now=True)) if is_stream(str(source)) else None
     dropped = [0]
+    about: dict[str, Any] = {}
     t0 = time.perf_counter()
     try:
         for frame in frames_of(source, images_root=images_root, max_frames=max_frames, with_boxes=detector is None,
-                               dropped=dropped):
+                               dropped=dropped, about=about):
             if frame.error is not None:
                 frames.append({"id": frame.id, "file_name": frame.name, "error": frame.error})
                 continue
@@ -221,7 +228,7 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
         raise FlyposeError(f"{source}: no frame could be read ({len(bad)} bad: "
                            + "; ".join(f["error"] for f in bad[:5]) + ("; ..." if len(bad) > 5 else "") + ")")
     return Prediction(results, frames, dropped_frames=dropped[0], seconds=time.perf_counter() - t0,
-                      kind="keypoints" if pose else "bbox")
+                      kind="keypoints" if pose else "bbox", meta=about)
 
 
 def _detections(detector, image: np.ndarray, det_threshold: float, nms_iou: float | None,

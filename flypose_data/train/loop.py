@@ -24,7 +24,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from ..errors import FlyposeError
+from ..errors import FlyposeError, first_line
 from ..io import write_json
 
 COMMON_KEYS = ("epochs", "max_steps", "batch_size", "lr", "weight_decay", "clip_grad_norm", "warmup_steps",
@@ -202,6 +202,7 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                                "another 'output'")
     import torch
     from accelerate import Accelerator
+    from accelerate.utils import gather_object
     from tqdm import tqdm
     from .models import checkpoint_kind, quiet_hub_bars
 
@@ -264,7 +265,7 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                 ema.updates = state["ema_updates"]
             _set_rng_state(state.get("rng"))
         except Exception as exc:  # torch's own ValueError/RuntimeError/KeyError on a state of another run
-            raise FlyposeError(f"{last_dir / 'trainer_state.pt'}: does not fit this run ({_first_line(exc)}); "
+            raise FlyposeError(f"{last_dir / 'trainer_state.pt'}: does not fit this run ({first_line(exc)}); "
                                "continue with the config it was trained with, or start over in another "
                                "'output'") from None
         step, start_epoch, best = state["step"], state["epoch"], state.get("best")
@@ -333,8 +334,6 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
             inside = batches_done < per_epoch  # stopped by max_steps before the epoch's end
             epochs_done = epoch if inside else epoch + 1
             # which samples each process trained on (DDP shards the loader: they should not overlap)
-            from accelerate.utils import gather_object
-
             per_process = gather_object([seen]) if accelerator.num_processes > 1 else [seen]
             if accelerator.is_main_process:
                 everything = [i for part in per_process for i in part]
@@ -350,8 +349,7 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                 folder = out / f"epoch-{epoch + 1:03d}"
                 rng = _rng_state()  # evaluation draws from the global generators: training's are put back
                 if task.has_eval:
-                    with torch.random.fork_rng(devices=[]):
-                        score, entry = task.evaluate(scored, folder)
+                    score, entry = task.evaluate(scored, folder)
                     _set_rng_state(rng)
                     if entry.get("table"):
                         tables.append(entry["table"])
@@ -376,23 +374,12 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                        steps_this_run=step - first_step)
 
 
-def _first_line(exc: BaseException) -> str:
-    from .models import _first_line as first
-
-    return first(exc)
-
-
 def _check_images_exist(persons: Any, images: Any, what: str) -> None:
     """Every image of a set on disk before the first step (a stat each: cheap, where a full decode
     of every image would cost minutes on a large set; a damaged one is met, and skipped, later)."""
-    missing = []
-    for im in persons.image_records:
-        path = images.path(im["file_name"]) if images is not None else None
-        if path is None or not path.is_file():
-            missing.append(str(path) if path is not None else im["file_name"])
-    if missing:
-        raise FlyposeError(f"{what}: {len(missing)} image(s) missing, the first {missing[0]}; restore them or rebuild "
-                           "the set (nothing was trained)")
+    from ..core.built_set import missing_images
+
+    missing_images(persons, images, what, "restore them or rebuild the set (nothing was trained)")
 
 
 def _load_state(path: Path, model: Any) -> dict[str, Any]:
@@ -402,7 +389,7 @@ def _load_state(path: Path, model: Any) -> dict[str, Any]:
     try:
         state = torch.load(path, weights_only=False)
     except Exception as exc:  # a truncated or foreign file: pickle's, zipfile's and torch's own errors
-        raise FlyposeError(f"{path}: could not be read ({_first_line(exc)}): the checkpoint is damaged; start over in "
+        raise FlyposeError(f"{path}: could not be read ({first_line(exc)}): the checkpoint is damaged; start over in "
                            "another 'output', or from checkpoints/best with model.checkpoint") from None
     missing = [k for k in ("model", "optimizer", "scheduler", "step", "epoch", "generator")
                if not isinstance(state, dict) or k not in state]
@@ -412,7 +399,7 @@ def _load_state(path: Path, model: Any) -> dict[str, Any]:
     try:
         model.load_state_dict(state["model"])  # the raw weights (the folder holds the EMA's)
     except Exception as exc:
-        raise FlyposeError(f"{path}: its weights do not fit the model ({_first_line(exc)})") from None
+        raise FlyposeError(f"{path}: its weights do not fit the model ({first_line(exc)})") from None
     return state
 
 
@@ -524,7 +511,7 @@ def _save(model, folder: Path, *, optimizer, scheduler, generator, ema, raw, ste
     except Exception as exc:  # disk full, a file-size limit: OSError, or safetensors' own error
         shutil.rmtree(tmp, ignore_errors=True)
         kept = f"the previous {folder.name} checkpoint is whole" if folder.exists() else "no checkpoint was kept"
-        raise FlyposeError(f"{folder}: the checkpoint of epoch {epoch} could not be written ({_first_line(exc)}); "
+        raise FlyposeError(f"{folder}: the checkpoint of epoch {epoch} could not be written ({first_line(exc)}); "
                            f"{kept}; free space (or raise the limit) and --resume") from None
     old = folder.with_name(f".{folder.name}.old")
     shutil.rmtree(old, ignore_errors=True)

@@ -11,7 +11,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..errors import FlyposeError
+from ..errors import FlyposeError, first_line
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")  # nothing here may reach a model hub
 
@@ -75,14 +75,9 @@ def from_local(model_class, checkpoint: str | Path):
         raise
     except Exception as exc:  # safetensors, torch and transformers each raise their own
         weights = sorted(p.name for p in Path(checkpoint).glob("*.safetensors")) or ["its weights"]
-        raise FlyposeError(f"{checkpoint}: {', '.join(weights)} could not be read ({_first_line(exc)}): a damaged "
+        raise FlyposeError(f"{checkpoint}: {', '.join(weights)} could not be read ({first_line(exc)}): a damaged "
                            "or incomplete checkpoint; use another (checkpoints/best, checkpoints/last) or "
                            "train again") from None
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0][:200]}" if text else type(exc).__name__
 
 
 def parameter_count(model) -> int:

@@ -467,13 +467,15 @@ class PoseTask:
             if e.detections is not None:
                 if not e.detections.is_file():
                     raise FlyposeError(f"{self.cfg.path}: detections {e.detections} of set {e.name!r} not found")
-                found = read_json(e.detections)
-                if not isinstance(found, list) or not all(isinstance(r, dict) and "bbox" in r for r in found):
-                    what = "a COCO dataset" if isinstance(found, dict) and "images" in found else "not a results list"
-                    raise FlyposeError(f"{self.cfg.path}: detections {e.detections} of set {e.name!r} is {what}; give "
-                                       "COCO box results (a json list of {image_id, bbox, score}), e.g. from "
-                                       "'flypose-data predict SET.json --detector D'")
-                self.detections[e.key] = found
+                from ..evaluate import check_results
+
+                # eval's own check of a results list (a COCO dataset given instead is named as such),
+                # against this set's images, before the first step rather than at the first evaluation
+                persons = self.loaded[e.key][0]
+                self.detections[e.key] = check_results(
+                    read_json(e.detections), set(persons.image_ids.tolist()),
+                    {c["id"] for c in persons.header.get("categories") or [{"id": 1}]}, "bbox", NUM_KEYPOINTS,
+                    source=f"{self.cfg.path}: detections {e.detections} of set {e.name!r}", owned=True)
             elif e.detector is not None:  # the boxes of a trained detector, predicted once
                 from .detector import predict_set
                 from .models import build_detector
