@@ -14,6 +14,17 @@ def peak_rss_mb() -> float:
     return kb / 1024 if sys.platform != "darwin" else kb / 1024 / 1024
 
 
+def installed_python_env(cache_dir: str) -> dict[str, str]:
+    """The environment for a timed child process, with bytecode cached in `cache_dir` as an
+    installed package has it (pip compiles at install). This machine sets PYTHONDONTWRITEBYTECODE,
+    which made every child compile flypose-data's modules again (about 60 ms of each run)."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = cache_dir
+    return env
+
+
 def jpeg_header(width: int, height: int) -> bytes:
     """A minimal baseline JPEG: SOI, JFIF APP0, SOF0 with the size, EOI. Header readers accept it."""
     app0 = b"\xff\xe0" + struct.pack(">H", 16) + b"JFIF\x00\x01\x01\x00\x00\x01\x00\x01\x00\x00"

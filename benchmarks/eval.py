@@ -3,8 +3,10 @@
     python benchmarks/eval.py [--scale 1.0] [--cases dense,cocoval] [--types bbox,keypoints]
 
 Cases: dense = 1,000 images x 150 persons; cocoval = 5,000 images, ~36k persons. Each engine runs
-in its own child process so its peak memory is its own. Prints time, peak RSS and the ratio.
-Targets: at least 20x faster than pycocotools on the dense scene, no more memory.
+in its own child process so its peak memory is its own; a child's time counts its imports, with
+bytecode cached as an installed package has it (benchmarks/_util.py). With --repeat N the two
+engines run in turn N times and the medians are printed. Prints time, peak RSS and the ratio.
+Targets: at least 20x faster than pycocotools on the dense scene (1,000 and 250 images), no more memory.
 """
 
 from __future__ import annotations
@@ -19,6 +21,9 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _util import installed_python_env  # noqa: E402
 
 CASES = {"dense": dict(n_images=1000, persons_per_image=(140, 160), size_range=(4.0, 40.0)),
          "cocoval": dict(n_images=5000, persons_per_image=7.2, size_range=(8.0, 400.0), empty_fraction=0.45)}
@@ -57,6 +62,7 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=1.0, help="fraction of each case's images")
     ap.add_argument("--cases", default="dense,cocoval")
     ap.add_argument("--types", default="bbox,keypoints")
+    ap.add_argument("--repeat", type=int, default=1, help="runs of each engine, in turn; medians are printed")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
@@ -65,6 +71,9 @@ def main() -> None:
     from flypose_data.synthetic import detections, person_set
 
     with tempfile.TemporaryDirectory() as tmp:
+        env = installed_python_env(str(Path(tmp) / "pycache"))
+        subprocess.run([sys.executable, "-c", "import flypose_data.evaluate, hotcoco, pycocotools.cocoeval"],
+                       check=True, env=env)  # fills the bytecode cache
         for case in args.cases.split(","):
             for iou_type in args.types.split(","):
                 spec = dict(CASES[case])
@@ -75,17 +84,28 @@ def main() -> None:
                 gt_path, dt_path = Path(tmp) / "gt.json", Path(tmp) / "dt.json"
                 gt_path.write_text(json.dumps(gt))
                 dt_path.write_text(json.dumps(dets))
-                runs = {}
-                for engine in ("ours", "pycocotools"):
-                    out = subprocess.run([sys.executable, __file__, "--child", engine, str(gt_path), str(dt_path), iou_type],
-                                         check=True, capture_output=True, text=True).stdout
-                    runs[engine] = json.loads(out.strip().splitlines()[-1])
-                o, r = runs["ours"], runs["pycocotools"]
+                runs: dict[str, list[dict]] = {"ours": [], "pycocotools": []}
+                for _ in range(args.repeat):
+                    for engine in runs:
+                        out = subprocess.run([sys.executable, __file__, "--child", engine, str(gt_path), str(dt_path),
+                                              iou_type], check=True, capture_output=True, text=True, env=env).stdout
+                        runs[engine].append(json.loads(out.strip().splitlines()[-1]))
+                o, r = (median_run(runs[e]) for e in ("ours", "pycocotools"))
                 diff = max(abs(a - b) for a, b in zip(o["stats"], r["stats"]))
+                each = ""
+                if args.repeat > 1:
+                    ours_s = ", ".join(f"{x['seconds']:.2f}" for x in runs["ours"])
+                    ref_s = ", ".join(f"{x['seconds']:.1f}" for x in runs["pycocotools"])
+                    each = f" | runs: ours {ours_s} s; pycocotools {ref_s} s"
                 print(f"{case:<8} {iou_type:<9} {len(gt['images']):>5} images {len(gt['annotations']):>7} persons "
                       f"{len(dets):>7} dets | flypose-data {o['seconds']:7.2f} s {o['rss_mb']:6.0f} MiB | "
                       f"pycocotools {r['seconds']:7.2f} s {r['rss_mb']:6.0f} MiB | "
-                      f"{r['seconds'] / o['seconds']:5.1f}x faster | max |stat diff| {diff:.1e}", flush=True)
+                      f"{r['seconds'] / o['seconds']:5.1f}x faster | max |stat diff| {diff:.1e}{each}", flush=True)
+
+
+def median_run(runs: list[dict]) -> dict:
+    """The run of median time (its memory and stats with it)."""
+    return sorted(runs, key=lambda x: x["seconds"])[len(runs) // 2]
 
 
 if __name__ == "__main__":

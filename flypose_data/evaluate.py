@@ -37,6 +37,8 @@ from __future__ import annotations
 import contextlib
 import io
 import itertools
+from itertools import repeat
+from operator import itemgetter
 import logging
 import math
 from dataclasses import dataclass, field
@@ -48,7 +50,7 @@ import numpy as np
 from .core.geometry import COCO_SIZE_RANGES, TINY_RANGE, TINY_SIZE_RANGES, area_ranges
 from .core.keypoints import BODY_KEYPOINTS, FACE_KEYPOINTS, KEYPOINT_NAMES, OKS_SIGMAS
 from .core.person_set import PersonSet
-from .core.records import finite_numbers
+from .core.records import all_finite_numbers, finite_numbers
 from .errors import FlyposeError, shown
 from .io import gc_paused, read_json, read_mapping_file
 
@@ -149,29 +151,40 @@ def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False,
     copied unless `owned` (loaded here from a file: no one else holds them).
     """
     warnings = []
-    anns = []
-    missing_area = missing_crowd = missing_nkpt = left_out = 0
+    anns = gt.get("annotations", [])
+    get = dict.get
+    left_out = 0
+    rows: Sequence[int] = range(len(anns))  # each kept record's index in the file, for messages
+    if category is not None:
+        wanted = [c == category["id"] for c in map(get, anns, repeat("category_id"), repeat(category["id"]))]
+        left_out = len(anns) - sum(wanted)
+        if left_out:
+            anns = list(itertools.compress(anns, wanted))
+            rows = list(itertools.compress(rows, wanted))
+    ids = list(map(get, anns, repeat("id")))
     seen: dict[int, int] = {}
-    for i, a in enumerate(gt.get("annotations", [])):
-        if category is not None and a.get("category_id", category["id"]) != category["id"]:
-            left_out += 1
-            continue
-        if a.get("id") in seen:
-            raise FlyposeError(f"{source}: annotations[{i}].id {a['id']} is also the id of annotations[{seen[a['id']]}]; "
-                               "pycocotools would score one of them twice. Give every annotation its own id")
-        seen[a.get("id")] = i
-        if not owned:
-            a = dict(a)
-        if "area" not in a:
-            a["area"] = float(a["bbox"][2] * a["bbox"][3])
-            missing_area += 1
-        if "iscrowd" not in a:
-            a["iscrowd"] = 0
-            missing_crowd += 1
-        if iou_type == "keypoints" and "num_keypoints" not in a and isinstance(a.get("keypoints"), list):
+    if len(set(ids)) != len(ids):
+        for i, a_id in enumerate(ids):
+            if a_id in seen:
+                raise FlyposeError(f"{source}: annotations[{rows[i]}].id {a_id} is also the id of "
+                                   f"annotations[{rows[seen[a_id]]}]; pycocotools would score one of them twice. "
+                                   "Give every annotation its own id")
+            seen[a_id] = i
+    if not owned:
+        anns = [dict(a) for a in anns]
+    # the few records that lack a field are filled one by one; the rest are only looked at in C
+    missing_area = [a for a in anns if "area" not in a]
+    for a in missing_area:
+        a["area"] = float(a["bbox"][2] * a["bbox"][3])
+    missing_crowd = [a for a in anns if "iscrowd" not in a]
+    for a in missing_crowd:
+        a["iscrowd"] = 0
+    missing_nkpt = []
+    if iou_type == "keypoints":
+        missing_nkpt = [a for a in anns if "num_keypoints" not in a and isinstance(a.get("keypoints"), list)]
+        for a in missing_nkpt:
             a["num_keypoints"] = sum(1 for v in a["keypoints"][2::3] if v > 0)
-            missing_nkpt += 1
-        anns.append(a)
+    missing_area, missing_crowd, missing_nkpt = len(missing_area), len(missing_crowd), len(missing_nkpt)
     if missing_area:
         warnings.append(f"{source}: {missing_area} annotation(s) had no 'area'; used w*h of the box")
     if missing_crowd:
@@ -182,8 +195,8 @@ def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False,
     if left_out:
         warnings.append(f"{source}: {left_out} ground-truth object(s) of other categories left out "
                         f"(evaluating {category['name']!r}; --category all evaluates every category)")
-    if 0 in seen:
-        warnings.append(f"{source}: annotations[{seen[0]}] has id 0, which pycocotools reads as 'no match': a "
+    if 0 in ids:
+        warnings.append(f"{source}: annotations[{rows[ids.index(0)]}] has id 0, which pycocotools reads as 'no match': a "
                         "detection matched to it counts as a false positive. Scored with pycocotools itself so the "
                         "number is the reference's; renumber the ids from 1 for a score without that quirk")
     cats = gt.get("categories") or [{"id": 1, "name": "person"}]
@@ -205,6 +218,23 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
                            "array of {image_id, category_id, bbox|keypoints, score}")
     if not isinstance(results, list):
         raise FlyposeError(f"{source}: expected a COCO results list (a json array of detections)")
+    # column by column first (a dense results file has millions of values); record by record when
+    # that does not pass, which names the first bad result (or accepts what only it accepts)
+    kept, left_out = (_results_pass(results, image_ids, cat_ids, iou_type, n_keypoints, keep)
+                      or _check_each(results, image_ids, cat_ids, iou_type, n_keypoints, source, keep))
+    if owned:
+        for r in kept:
+            r.setdefault("category_id", 1)
+    else:
+        kept = [{**r, "category_id": r.get("category_id", 1)} for r in kept]
+    if left_out and warnings is not None:
+        warnings.append(f"{source}: {left_out} result(s) of other categories left out")
+    return kept
+
+
+def _check_each(results: list, image_ids: set, cat_ids: set, iou_type: str, n_keypoints: int, source: str,
+                keep: set | None) -> tuple[list[dict], int]:
+    """check_results' rules one result at a time: the results kept and how many were left out."""
     out = []
     left_out = 0
     for i, r in enumerate(results):
@@ -238,16 +268,58 @@ def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_k
                                    f"({n_keypoints} x [x, y, score]), got {got}")
             if not finite_numbers(k):
                 raise FlyposeError(f"{where}: keypoints hold a non-finite or non-numeric value")
-        if owned:
-            r.setdefault("category_id", 1)
-            out.append(r)
-        else:
-            out.append({**r, "category_id": r.get("category_id", 1)})
-    if left_out and warnings is not None:
-        warnings.append(f"{source}: {left_out} result(s) of other categories left out")
-    return out
+        out.append(r)
+    return out, left_out
 
 
+def _results_pass(results: list, image_ids: set, cat_ids: set, iou_type: str, n_keypoints: int,
+                  keep: set | None) -> tuple[list[dict], int] | None:
+    """check_results' rules a column at a time: the results kept (other categories left out first,
+    as in _check_each) and how many were left out, when every kept result passes; else None.
+    Never looser than _check_each, which gets whatever this does not pass."""
+    try:
+        if not set(map(type, results)) <= {dict}:
+            return None
+        get = dict.get
+        left_out = 0
+        if keep is not None:
+            other = [c not in keep and c in cat_ids for c in map(get, results, repeat("category_id"), repeat(1))]
+            left_out = sum(other)
+            if left_out:
+                results = list(itertools.compress(results, [not o for o in other]))
+        image = list(map(get, results, repeat("image_id")))
+        if not (set(map(type, image)) <= {int, float, str} and set(image) <= image_ids):
+            return None
+        if not set(map(get, results, repeat("category_id"), repeat(1))) <= cat_ids:
+            return None
+        scores = list(map(get, results, repeat("score")))
+        if not set(map(type, scores)) <= {int, float}:
+            return None
+        s = np.array(scores, np.float64)
+        if not (np.isfinite(s).all() and (s >= 0).all()):
+            return None
+        boxes = [b for b in map(get, results, repeat("bbox"), repeat(_NO_BOX)) if b is not _NO_BOX]
+        if iou_type == "bbox" and len(boxes) != len(results):
+            return None
+        if boxes:
+            if not (set(map(type, boxes)) <= {list} and set(map(len, boxes)) == {4}
+                    and set(map(type, itertools.chain.from_iterable(boxes))) <= {int, float}):
+                return None
+            b = np.array(boxes, np.float64)
+            if not (np.isfinite(b).all() and (b[:, 2:] >= 0).all()):
+                return None
+        if iou_type == "keypoints":
+            kps = list(map(get, results, repeat("keypoints")))
+            if not (set(map(type, kps)) <= {list} and set(map(len, kps)) <= {3 * n_keypoints}):
+                return None
+            if not all_finite_numbers(kps):
+                return None
+    except (TypeError, OverflowError, ValueError):  # an unhashable id, a number numpy cannot hold
+        return None
+    return results, left_out
+
+
+_NO_BOX = object()
 MAX_CAP = 1_000_000
 
 
@@ -383,11 +455,12 @@ def _load_gt(gt: dict, iou_type: str, k: int, source: str = "ground truth") -> _
     from hotcoco import COCO
 
     anns = gt["annotations"]
-    if iou_type == "keypoints":
-        bad = next((a for a in anns if a.get("keypoints") and len(a["keypoints"]) != 3 * k), None)
-        if bad is not None:
-            raise FlyposeError(f"{source}: ground truth annotation {bad.get('id')}: keypoints must be {3 * k} numbers; "
-                               "run 'flypose-data validate' on the ground truth")
+    n = len(anns)
+    kp_lists = list(map(dict.get, anns, repeat("keypoints"))) if iou_type == "keypoints" else []
+    if kp_lists and not set(map(len, filter(None, kp_lists))) <= {3 * k}:
+        bad = next(a for a, kp in zip(anns, kp_lists) if kp and len(kp) != 3 * k)
+        raise FlyposeError(f"{source}: ground truth annotation {bad.get('id')}: keypoints must be {3 * k} numbers; "
+                           "run 'flypose-data validate' on the ground truth")
     # the engine needs only image ids (a size a plain COCO file leaves out, or gives as a float,
     # would stop its loader); a record it still refuses is named by the engine's own words
     engine_gt = {**gt, "images": [{"id": im["id"]} for im in gt["images"]]}
@@ -397,18 +470,22 @@ def _load_gt(gt: dict, iou_type: str, k: int, source: str = "ground truth") -> _
     except (ValueError, TypeError) as exc:
         raise FlyposeError(f"{source}: the ground truth: {exc}; run 'flypose-data validate' on it") from None
     del engine_gt
-    n = len(anns)
-    id_zero = any(a["id"] == 0 for a in anns)
+    # columns through C-level map calls (a dense set has 150k annotations); prepare_gt filled in
+    # area and iscrowd
+    gt_ids = np.fromiter(map(itemgetter("id"), anns), np.int64, n)
+    id_zero = bool((gt_ids == 0).any())
+    gt_kp = None
+    if iou_type == "keypoints":
+        none = [0] * 3 * k
+        gt_kp = np.fromiter(itertools.chain.from_iterable(kp if kp else none for kp in kp_lists), np.float64,
+                            n * 3 * k).reshape(n, k, 3)
     return _Loaded(
-        coco_gt=coco_gt, coco_dt=None, images=gt["images"],
-        gt_ids=np.fromiter((a["id"] for a in anns), np.int64, n),
-        gt_image=np.fromiter((a["image_id"] for a in anns), np.int64, n),
-        gt_area=np.fromiter((a["area"] for a in anns), np.float64, n),
-        gt_crowd=np.fromiter((a.get("iscrowd", 0) for a in anns), np.int8, n),
-        gt_nkpt=np.fromiter((a.get("num_keypoints", 0) for a in anns), np.int64, n),
-        gt_kp=(_keypoint_matrix([a if a.get("keypoints") else {"keypoints": [0] * 3 * k} for a in anns], k)
-               if iou_type == "keypoints" else None),
-        dt_image=np.zeros(0, np.int64), dt_kept=np.zeros(0, np.int64), dt_kp=None,
+        coco_gt=coco_gt, coco_dt=None, images=gt["images"], gt_ids=gt_ids,
+        gt_image=np.fromiter(map(itemgetter("image_id"), anns), np.int64, n),
+        gt_area=np.fromiter(map(itemgetter("area"), anns), np.float64, n),
+        gt_crowd=np.fromiter(map(itemgetter("iscrowd"), anns), np.int8, n),
+        gt_nkpt=np.fromiter(map(dict.get, anns, repeat("num_keypoints"), repeat(0)), np.int64, n),
+        gt_kp=gt_kp, dt_image=np.zeros(0, np.int64), dt_kept=np.zeros(0, np.int64), dt_kp=None,
         reference_engine=id_zero, gt_dict=gt if id_zero else None)
 
 

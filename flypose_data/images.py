@@ -7,8 +7,6 @@ from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 from typing import Iterator
 
-import imagesize
-
 
 def safe_relative(file_name: str) -> str | None:
     """The POSIX relative form of `file_name`, or None if it is absolute, climbs out with '..', or
@@ -54,6 +52,8 @@ def _under(path: str, root: str) -> bool:
 def header_size(path: Path) -> tuple[int, int] | None:
     """(width, height) from the file header, without decoding; None when unreadable. Only regular
     files (and links to them) are opened: a FIFO named like an image would block the read."""
+    import imagesize  # here, not at the top: it imports urllib (40 ms), and eval never reads a header
+
     if not os.path.isfile(path):
         return None
     try:

@@ -22,7 +22,7 @@ from ..errors import FlyposeError
 from ..io import gc_paused, read_coco_json, write_json
 from .geometry import AREA_RULE
 from .keypoints import NUM_KEYPOINTS, PERSON_CATEGORY, person_category
-from .records import annotation_problem, category_problem, finite_numbers, image_problem
+from .records import all_finite_numbers, annotation_problem, category_problem, image_problem
 
 _NO_ATTRIBUTES: dict = {}
 
@@ -168,7 +168,7 @@ class PersonSet:
             if not set(map(type, counts)) <= {int} or (counts and min(counts) < 0):
                 raise ValueError
             kp_lists = [anns[i]["keypoints"] for i in kp_rows]
-            if not (set(map(type, kp_lists)) <= {list} and all(map(finite_numbers, kp_lists))):
+            if not (set(map(type, kp_lists)) <= {list} and all_finite_numbers(kp_lists)):
                 raise TypeError
         except (KeyError, TypeError, ValueError, OverflowError):
             self._raise_first_bad_record()

@@ -45,6 +45,18 @@ def finite_numbers(values: list) -> bool:
         return False
 
 
+def all_finite_numbers(lists: list) -> bool:
+    """finite_numbers of every list. One sum over all of them settles the usual case in C (finite
+    numbers sum to a finite total; a non-number raises); only a total that overflows to inf is
+    looked at list by list."""
+    try:
+        if math.isfinite(sum(map(sum, lists))):
+            return True
+    except TypeError:
+        return False
+    return all(map(finite_numbers, lists))
+
+
 def image_problem(im: Any, require_int_size: bool = True) -> str | None:
     """What is wrong with one image record, or None. Field names are in the message.
     `require_int_size=False` accepts a missing size and float sizes (plain COCO from other tools)."""
