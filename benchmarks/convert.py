@@ -1,8 +1,10 @@
 """Convert a generated VisDrone-train-sized split and compare with only reading the label files.
 
-    python benchmarks/convert.py [--images 6471] [--objects 340000] [--workdir DIR]
+    python benchmarks/convert.py [--images 6471] [--objects 340000] [--repeat 1] [--workdir DIR]
 
 Prints objects per second, peak memory, and the ratio to a raw read-and-split of the labels.
+With --repeat N the raw read and the conversion run in turn N times and the medians are
+compared (this shared machine's timings vary by tens of percent from one run to the next).
 Targets on the 2-core CI machine: under 10 s, under 1 GB, within 3x of the raw read.
 """
 
@@ -58,7 +60,7 @@ def raw_read(root: Path) -> int:
 
 
 def main() -> None:
-    args = size_arguments(6471, objects=340_000)
+    args = size_arguments(6471, objects=340_000, repeat=1)
 
     from flypose_data.cards import load_card
     from flypose_data.convert import convert, write_result
@@ -70,17 +72,22 @@ def main() -> None:
         print(f"generated {args.images} images / {args.objects} objects in {time.perf_counter() - t:.1f} s")
         rss0 = peak_rss_mb()
 
-        t = time.perf_counter()
-        n_raw = raw_read(root)
-        t_raw = time.perf_counter() - t
+        raw_times, conv_times = [], []
+        for _ in range(args.repeat):
+            t = time.perf_counter()
+            n_raw = raw_read(root)
+            raw_times.append(time.perf_counter() - t)
 
-        t = time.perf_counter()
-        result = convert(load_card("visdrone"), root)
-        write_result(result, Path(tmp) / "out.json")
-        t_conv = time.perf_counter() - t
-        led = result.ledger
-        assert led.read == n_raw and led.balanced()
-
+            t = time.perf_counter()
+            result = convert(load_card("visdrone"), root)
+            write_result(result, Path(tmp) / "out.json")
+            conv_times.append(time.perf_counter() - t)
+            led = result.ledger
+            assert led.read == n_raw and led.balanced()
+            del result
+    t_raw, t_conv = (sorted(ts)[len(ts) // 2] for ts in (raw_times, conv_times))
+    if args.repeat > 1:
+        print("runs (raw / convert + write): " + ", ".join(f"{a:.2f} / {b:.2f}" for a, b in zip(raw_times, conv_times)))
     print(f"raw read+split      : {t_raw:6.2f} s  ({n_raw / t_raw:,.0f} lines/s)")
     print(f"convert + write     : {t_conv:6.2f} s  ({led.read / t_conv:,.0f} objects/s)")
     print(f"ratio to raw read   : {t_conv / t_raw:6.2f}x   (target <= 3x)")

@@ -8,6 +8,8 @@ import os
 import re
 from collections import Counter
 from dataclasses import dataclass
+from itertools import repeat
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -50,7 +52,10 @@ def _first_existing(patterns: list[str], source: Path, split: str, want_files: b
     kind = os.path.isfile if want_files else os.path.isdir
     for pattern in patterns:
         pat = pattern.format(split=split)
-        hits = sorted(Path(p) for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if kind(p))
+        # in Path order (component by component) from the strings: comparing Paths is slow. The
+        # hits share their literal components, so the split equals Path.parts where they differ
+        found = [p for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if kind(p)]
+        hits = [Path(p) for p in sorted(found, key=lambda p: p.split(os.sep))]
         if hits:
             return pat, hits if want_files else hits[:1]
     return patterns[0].format(split=split), []
@@ -209,9 +214,12 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
     kept_images: list[SourceImage] = []
     sizes: list[tuple[int, int]] = []
     guard = RootGuard(root)
-    from tqdm import tqdm
+    shown = names
+    if progress:  # tqdm only when asked for: its import (multiprocessing among others) is 50 ms
+        from tqdm import tqdm
 
-    for name in tqdm(names, desc=card.name, unit="img", disable=not progress, leave=False):
+        shown = tqdm(names, desc=card.name, unit="img", leave=False)
+    for name in shown:
         image = by_name[name]
         path = root / name
         w, h = image.width, image.height
@@ -293,15 +301,13 @@ def _point_box(point: tuple[float, float], size: float | None) -> tuple[float, f
 
 
 class _Columns:
-    """Every object of a split as columns, in image order then source order."""
+    """Every object of a split as columns, in image order then source order. Boxes are kept as
+    the readers' arrays and joined once (a table per label file, thousands of them)."""
 
     def __init__(self, field_names: set[str]):
         self.image: list[int] = []
         self.labels: list[str] = []
-        self.x: list[float] = []
-        self.y: list[float] = []
-        self.w: list[float] = []
-        self.h: list[float] = []
+        self._boxes: list[np.ndarray] = []
         self.lines: list[int | None] = []
         self.source_ids: list[Any] = []
         self.pseudo: list[bool] = []
@@ -311,13 +317,10 @@ class _Columns:
     def add_objects(self, k: int, objects: list[SourceObject], point_box_size: float | None) -> None:
         if not objects:
             return
-        boxes = [o.bbox if o.bbox is not None else _point_box(o.point, point_box_size) for o in objects]
+        self._boxes.append(np.array([o.bbox if o.bbox is not None else _point_box(o.point, point_box_size)
+                                     for o in objects], np.float64).reshape(-1, 4))
         self.image.extend([k] * len(objects))
         self.labels.extend([o.label for o in objects])
-        self.x.extend([b[0] for b in boxes])
-        self.y.extend([b[1] for b in boxes])
-        self.w.extend([b[2] for b in boxes])
-        self.h.extend([b[3] for b in boxes])
         self.lines.extend([o.line for o in objects])
         self.source_ids.extend([o.source_id for o in objects])
         self.pseudo.extend([o.bbox is None for o in objects])
@@ -327,10 +330,9 @@ class _Columns:
 
     def add_table(self, k: int, t) -> None:
         n = len(t)
+        self._boxes.append(np.asarray(t.boxes, np.float64).reshape(-1, 4))
         self.image.extend([k] * n)
         self.labels.extend(t.labels)
-        for col, i in ((self.x, 0), (self.y, 1), (self.w, 2), (self.h, 3)):
-            col.extend(t.boxes[:, i].tolist())
         self.lines.extend(t.lines)
         self.source_ids.extend([None] * n)
         self.pseudo.extend([False] * n)
@@ -338,13 +340,16 @@ class _Columns:
         for key, col in self.fields.items():
             col.extend(t.fields.get(key, [None] * n))
 
+    def boxes(self) -> np.ndarray:
+        return np.concatenate(self._boxes) if self._boxes else np.zeros((0, 4))
+
 
 def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple[int, int]],
                  ledger: Ledger, point_box_size: float | None) -> list[dict[str, Any]]:
-    """Classify, clip and account for every object of the kept images, column by column."""
+    """Classify, clip and account for every object of the kept images, column by column; the
+    records are made in one pass over columns gathered for the kept rows."""
     rules = card.data.get("ignore_when", [])
-    attribute_fields = ("occlusion", "truncation")
-    cols = _Columns({"iscrowd", *attribute_fields, *(r["field"] for r in rules)})
+    cols = _Columns({"iscrowd", "occlusion", "truncation", *(r["field"] for r in rules)})
     for k, image in enumerate(images):
         cols.add_objects(k, image.objects, point_box_size)
         if image.table is not None:
@@ -355,13 +360,13 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     img = np.asarray(cols.image, np.int64)
     wh = np.asarray(sizes, np.float64)
     iw, ih = wh[img, 0], wh[img, 1]
-    x, y, bw, bh = (np.asarray(c, np.float64) for c in (cols.x, cols.y, cols.w, cols.h))
+    x, y, bw, bh = cols.boxes().T
     normalised = np.asarray([im.normalised for im in images], bool)[img]
     x, bw = np.where(normalised, x * iw, x), np.where(normalised, bw * iw, bw)
     y, bh = np.where(normalised, y * ih, y), np.where(normalised, bh * ih, bh)
 
     kind = {label: 1 for label in card.person_labels} | {label: 2 for label in card.ignore_labels}
-    cls = np.fromiter((kind.get(label, 0) for label in cols.labels), np.int8, n)
+    cls = np.fromiter(map(kind.get, cols.labels, repeat(0)), np.int8, n)
     box, clipped = clip_xywh(np.stack([x, y, bw, bh], axis=1), iw, ih)
     cw, ch = box[:, 2], box[:, 3]
     degenerate = (cls > 0) & ((cw < 1) | (ch < 1))
@@ -377,62 +382,103 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
         hit = np.asarray(cols.fields[rule["field"]], object) == rule["equals"]
         reason[hit] = f"{rule['field']}={rule['equals']}"
     reason[np.asarray(cols.fields["iscrowd"], object) == 1] = "iscrowd"  # 1 or True
-    for i in np.flatnonzero(cls == 2).tolist():
-        reason[i] = f"class:{cols.labels[i]}"
+    ignore_class = np.flatnonzero(cls == 2)
+    if len(ignore_class):
+        reason[ignore_class] = [f"class:{label}" for label in _gather(cols.labels, ignore_class.tolist())]
     keep = (cls > 0) & ~degenerate
 
     where = [im.annotation_file or im.file_name for im in images]
-    imgl = cols.image
 
-    def entries(rows: np.ndarray, detail) -> list[dict[str, Any]]:
+    def entries(reason: str, rows: np.ndarray, details: list[str]) -> list[dict[str, Any]]:
+        rows_l = rows.tolist()
+        files = _gather(where, _gather(cols.image, rows_l))
+        lines, ids = _gather(cols.lines, rows_l), _gather(cols.source_ids, rows_l)
+        if None not in lines and ids.count(None) == len(ids):  # a line for each, no ids: the usual case
+            return [{"file": f, "reason": reason, "detail": d, "line": ln}
+                    for f, d, ln in zip(files, details, lines)]
         out = []
-        for i in rows.tolist():
-            e = {"file": where[imgl[i]], "detail": detail(i)}
-            if cols.lines[i] is not None:
-                e["line"] = cols.lines[i]
-            if cols.source_ids[i] is not None:
-                e["source_id"] = cols.source_ids[i]
+        for f, d, ln, sid in zip(files, details, lines, ids):
+            e = {"file": f, "reason": reason, "detail": d}
+            if ln is not None:
+                e["line"] = ln
+            if sid is not None:
+                e["source_id"] = sid
             out.append(e)
         return out
 
-    ledger.drop_many("non_person_class", entries(np.flatnonzero(cls == 0), cols.labels.__getitem__))
-    ledger.drop_many("degenerate_box", entries(
-        np.flatnonzero(degenerate),
-        lambda i: f"box [{x[i]:g}, {y[i]:g}, {bw[i]:g}, {bh[i]:g}] is under 1 px after clipping to {int(iw[i])}x{int(ih[i])}"))
+    other = np.flatnonzero(cls == 0)
+    ledger.drop_many("non_person_class", entries("non_person_class", other, _gather(cols.labels, other.tolist())))
+    bad = np.flatnonzero(degenerate)
+    ledger.drop_many("degenerate_box", entries("degenerate_box", bad, [
+        f"box [{x[i]:g}, {y[i]:g}, {bw[i]:g}, {bh[i]:g}] is under 1 px after clipping to {int(iw[i])}x{int(ih[i])}"
+        for i in bad.tolist()]))
     n_ignored = int((keep & (reason != None)).sum())  # noqa: E711 (element-wise)
     ledger.keep(int(keep.sum()) - n_ignored)
     ledger.ignore(n_ignored)
 
+    rows = np.flatnonzero(keep).tolist()
+    kps = _gather(cols.keypoints, rows)
+    kp_rows = [j for j, kp in enumerate(kps) if kp is not None]
+    kp_counts = dict(zip(kp_rows, num_keypoints([kps[j] for j in kp_rows]).tolist())) if kp_rows else {}
+    x0, y0, cwk, chk = box[rows].T.tolist()
+    area = (cw * ch)[rows].tolist()
+    columns = zip(_gather(cols.labels, rows), _gather(cols.pseudo, rows), clipped[rows].tolist(),
+                  reason[rows].tolist(), _gather(cols.fields["occlusion"], rows),
+                  _gather(cols.fields["truncation"], rows), _gather(cols.source_ids, rows),
+                  _gather(cols.lines, rows), (img[rows] + 1).tolist(), x0, y0, cwk, chk, area)
     out: list[dict[str, Any]] = []
-    x0l, y0l, cwl, chl = box.T.tolist()
-    attr_cols = [(key, cols.fields[key]) for key in attribute_fields]
-    kp_rows = [i for i in np.flatnonzero(keep).tolist() if cols.keypoints[i] is not None]
-    kp_counts = dict(zip(kp_rows, num_keypoints([cols.keypoints[i] for i in kp_rows]).tolist())) if kp_rows else {}
-    for i in np.flatnonzero(keep).tolist():
-        attrs: dict[str, Any] = {"source_class": cols.labels[i]}
-        if cols.pseudo[i]:
-            attrs["pseudo_box"] = True
-        if clipped[i]:
-            attrs["clipped"] = True
-        r = reason[i]
-        if r is not None:
-            attrs["ignore_reason"] = r
-        for key, col in attr_cols:
-            if col[i] is not None:
-                attrs[key] = col[i]
-        if cols.source_ids[i] is not None:
-            attrs["source_id"] = cols.source_ids[i]
-        if cols.lines[i] is not None:
-            attrs["source_line"] = cols.lines[i]
-        ann: dict[str, Any] = {"id": len(out) + 1, "image_id": int(img[i]) + 1, "category_id": 1,
-                               "bbox": [x0l[i], y0l[i], cwl[i], chl[i]], "area": cwl[i] * chl[i],
-                               "iscrowd": 0 if r is None else 1, "attributes": attrs}
-        kp = cols.keypoints[i]
+    for j, (label, pseudo, clip, r, occlusion, truncation, sid, line, image_id, bx, by, bwk, bhk, a) \
+            in enumerate(columns):
+        if pseudo or sid is not None or occlusion is None or truncation is None or line is None:
+            attrs = _attributes(label, pseudo, clip, r, occlusion, truncation, sid, line)
+        # the usual row of a line format, its attributes in the same key order as _attributes'
+        elif clip:
+            attrs = ({"source_class": label, "clipped": True, "occlusion": occlusion, "truncation": truncation,
+                      "source_line": line} if r is None else
+                     {"source_class": label, "clipped": True, "ignore_reason": r, "occlusion": occlusion,
+                      "truncation": truncation, "source_line": line})
+        elif r is None:
+            attrs = {"source_class": label, "occlusion": occlusion, "truncation": truncation, "source_line": line}
+        else:
+            attrs = {"source_class": label, "ignore_reason": r, "occlusion": occlusion, "truncation": truncation,
+                     "source_line": line}
+        ann: dict[str, Any] = {"id": j + 1, "image_id": image_id, "category_id": 1, "bbox": [bx, by, bwk, bhk],
+                               "area": a, "iscrowd": 0 if r is None else 1, "attributes": attrs}
+        kp = kps[j]
         if kp is not None:
             ann["keypoints"] = kp
-            ann["num_keypoints"] = kp_counts[i]
+            ann["num_keypoints"] = kp_counts[j]
         out.append(ann)
     return out
+
+
+def _attributes(label: str, pseudo: bool, clip: bool, r: str | None, occlusion: Any, truncation: Any,
+                sid: Any, line: int | None) -> dict[str, Any]:
+    """An annotation's attributes: what the source said of the object and what conversion did."""
+    attrs: dict[str, Any] = {"source_class": label}
+    if pseudo:
+        attrs["pseudo_box"] = True
+    if clip:
+        attrs["clipped"] = True
+    if r is not None:
+        attrs["ignore_reason"] = r
+    if occlusion is not None:
+        attrs["occlusion"] = occlusion
+    if truncation is not None:
+        attrs["truncation"] = truncation
+    if sid is not None:
+        attrs["source_id"] = sid
+    if line is not None:
+        attrs["source_line"] = line
+    return attrs
+
+
+def _gather(values: list, rows: list[int]) -> list:
+    """values[i] for each row, in one C call."""
+    if not rows:
+        return []
+    picked = itemgetter(*rows)(values)
+    return list(picked) if len(rows) > 1 else [picked]
 
 
 def report_path_for(out: str | Path, report: str | Path | None = None) -> Path:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
 from typing import Iterator
@@ -14,9 +15,11 @@ def safe_relative(file_name: str) -> str | None:
     name = file_name.replace("\\", "/")
     if not name or "\x00" in name or name.startswith("/") or (len(name) > 1 and name[1] == ":"):
         return None
-    parts = PurePosixPath(name).parts
-    if any(p == ".." for p in parts):
+    parts = name.split("/")
+    if ".." in parts:
         return None
+    if "" not in parts and "." not in parts:  # already in its POSIX relative form
+        return name
     return PurePosixPath(*[p for p in parts if p != "."]).as_posix()
 
 
@@ -51,18 +54,67 @@ def _under(path: str, root: str) -> bool:
 
 def header_size(path: Path) -> tuple[int, int] | None:
     """(width, height) from the file header, without decoding; None when unreadable. Only regular
-    files (and links to them) are opened: a FIFO named like an image would block the read."""
-    import imagesize  # here, not at the top: it imports urllib (40 ms), and eval never reads a header
+    files (and links to them) are opened: a FIFO named like an image would block the read.
 
-    if not os.path.isfile(path):
-        return None
-    try:
-        w, h = imagesize.get(str(path))
+    A plain JPEG (no APP1, whose Exif orientation imagesize applies) or PNG is read here from its
+    first bytes, in one read; anything else is imagesize's, as before. The fast path answers only
+    where imagesize's own walk gives the same size (tests/test_images.py compares the two)."""
+    try:  # non-blocking, so a FIFO opens at once; it is then refused as not a regular file
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
     except (OSError, ValueError):
         return None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        head = os.read(fd, HEADER_BYTES)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    size = _plain_jpeg_size(head) if head[:2] == b"\xff\xd8" else _png_size(head)
+    if size is None:
+        import imagesize  # here, not at the top: it imports urllib (40 ms), and eval never reads a header
+
+        try:
+            size = imagesize.get(str(path))
+        except (OSError, ValueError):
+            return None
+    w, h = size
     return (int(w), int(h)) if w > 0 and h > 0 else None
 
 
+HEADER_BYTES = 8192
+_NOT_SOF = (0xC4, 0xC8, 0xCC)  # DHT, JPG, DAC: in the SOF range, but no frame header
+
+
+def _plain_jpeg_size(head: bytes) -> tuple[int, int] | None:
+    """The last frame header's size before the first scan, when every segment up to that scan is
+    in `head`, each starts right at a marker (no fill bytes or standalone markers) and none is
+    APP1; else None (imagesize reads the file)."""
+    pos, size, n = 2, None, len(head)
+    while pos + 2 <= n:
+        if head[pos] != 0xFF:
+            return None
+        marker = head[pos + 1]
+        if marker in (0xDA, 0xD9):
+            return size
+        if marker == 0xFF or marker == 0x01 or 0xD0 <= marker <= 0xD7 or marker == 0xE1 or pos + 4 > n:
+            return None
+        length = (head[pos + 2] << 8) | head[pos + 3]
+        if length < 2:
+            return None
+        if 0xC0 <= marker <= 0xCF and marker not in _NOT_SOF:
+            if length < 8 or pos + 9 > n:
+                return None
+            size = ((head[pos + 7] << 8) | head[pos + 8], (head[pos + 5] << 8) | head[pos + 6])
+        pos += 2 + length
+    return None
+
+
+def _png_size(head: bytes) -> tuple[int, int] | None:
+    if head[:8] != b"\x89PNG\r\n\x1a\n" or len(head) < 26 or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
 TRUNCATED = "image_truncated: the file ends before the image data does"
 UNDECODABLE = "image_unreadable: the decoder could not read it"
 

@@ -178,9 +178,19 @@ def write_json(path: str | os.PathLike, obj: Any, indent: bool = False) -> Path:
 def read_bytes(path: str | os.PathLike) -> bytes:
     """A file's bytes; a missing file is one line naming it."""
     try:
-        return Path(path).read_bytes()
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_BINARY", 0))
     except FileNotFoundError:
         raise FlyposeError(f"{path}: file not found") from None
+    try:
+        # os.read, not a file object: for thousands of small label files the object is most of
+        # the cost. One read of the size fstat gives, then reads until the end (a file that grew)
+        size = os.fstat(fd).st_size
+        chunks = [os.read(fd, size)] if size else []
+        while more := os.read(fd, 1 << 20):
+            chunks.append(more)
+    finally:
+        os.close(fd)
+    return chunks[0] if len(chunks) == 1 else b"".join(chunks)
 
 
 def read_json(path: str | os.PathLike) -> Any:

@@ -54,15 +54,17 @@ class Ledger:
             raise StrictModeError(self._where() + _describe(entry) + " (--strict stops at the first problem)")
 
     def drop_many(self, reason: str, entries: list[dict[str, Any]]) -> None:
-        """Record many drops of one reason at once; entries hold file and line/source_id (and detail)."""
+        """Record many drops of one reason at once. Each entry holds file, `reason` (the caller makes
+        them with it: a second pass over a million entries only to add it costs as much as making
+        them), and line/source_id and detail where known."""
         if not entries:
             return
+        if entries[0].get("reason") != reason:
+            raise ValueError(f"drop_many({reason!r}): the entries must hold 'reason': {reason!r}")
         n = len(entries)
         self.read += n
         self.dropped += n
         self.dropped_by_reason[reason] += n
-        for e in entries:
-            e["reason"] = reason
         self.drops.extend(entries)
         if self.strict and reason not in EXPECTED_DROP_REASONS:
             raise StrictModeError(self._where() + _describe(entries[0]) + " (--strict stops at the first problem)")

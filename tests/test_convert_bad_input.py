@@ -310,3 +310,39 @@ def test_a_nul_byte_in_a_file_name_is_refused_by_name(tmp_path):
     assert "NUL byte" in json.dumps(problems)
     res = CliRunner().invoke(main, ["validate", str(tmp_path / "n.json"), "--images-root", str(tmp_path / "images")])
     assert res.exit_code == 1 and "NUL byte" in res.output
+
+
+TOKENS = ["0", "1", "2", "7", "11", "12", "-3", "-0", "+4", "05", "1.5", "2.0", "1e3", "1e400", "9e30", "inf", "nan",
+          "99999999999999999999", "x", ""]
+
+
+@settings(max_examples=60, deadline=None)
+@given(files=st.lists(st.lists(st.lists(st.sampled_from(TOKENS) | st.integers(0, 99).map(str), min_size=8, max_size=8)
+                               | st.lists(st.integers(0, 99).map(str), min_size=7, max_size=9),
+                               min_size=0, max_size=5), min_size=1, max_size=4),
+       mostly_clean=st.booleans())
+def test_visdrone_block_parse_equals_the_line_parser(tmp_path_factory, files, mostly_clean):
+    """The one-call parse of all clean label files (integers first, floats where a token is not
+    an integer) gives the conversion and the accounting of the line-by-line parser, byte for byte."""
+    from flypose_data.formats import visdrone_txt
+
+    if mostly_clean:  # plain integer rows, one odd token at most: the block path's usual case
+        files = [[[t if t.lstrip("-").isdigit() else "3" for t in row] for row in rows] for rows in files]
+        if files[0]:
+            files[0][0][5] = TOKENS[len(files) % len(TOKENS)]
+    root = visdrone_root(tmp_path_factory.mktemp("vd"), {
+        f"f{i}": "".join(",".join(row) + "\n" for row in rows).encode() for i, rows in enumerate(files)})
+    fast = convert(load_card("visdrone"), root, split="val")
+    clean = visdrone_txt._clean
+    visdrone_txt._clean = lambda text: 0  # every file through the line parser
+    try:
+        slow = convert(load_card("visdrone"), root, split="val")
+    finally:
+        visdrone_txt._clean = clean
+    assert json.dumps(fast.coco, sort_keys=True) == json.dumps(slow.coco, sort_keys=True)
+    def accounting(ledger):  # the block path records its drops before the files it leaves to the line parser
+        out = ledger.to_dict()
+        out["drops"] = sorted(out["drops"], key=lambda e: json.dumps(e, sort_keys=True))
+        return out
+
+    assert accounting(fast.ledger) == accounting(slow.ledger)

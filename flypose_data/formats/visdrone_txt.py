@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -75,31 +76,46 @@ def _clean(text: str) -> int:
     return rows if text.count(",") == 7 * rows else 0
 
 
+_NAMES = np.array([CATEGORIES[c] for c in range(len(CATEGORIES))], object)
+
+
+def _labels(codes: np.ndarray) -> list[str]:
+    """Category names of integer codes, one numpy gather for the known ones."""
+    known = (codes >= 0) & (codes < len(_NAMES))
+    names = _NAMES[np.where(known, codes, 0)]
+    for i in np.flatnonzero(~known).tolist():
+        names[i] = f"unknown:{codes[i]}"
+    return names.tolist()
+
+
 def _tables(block: np.ndarray, files: list[str], counts: list[int], ledger: Ledger) -> list[ObjectTable | None]:
     """Per-file columns from one parsed block; None for a file that needs the line-by-line path
-    (a NaN, an infinite or fractional flag)."""
-    bad_row = ~np.isfinite(block).all(1) | (block[:, 4:] != np.round(block[:, 4:])).any(1)
-    offsets = np.cumsum([0] + counts)
-    bad_file = np.add.reduceat(bad_row, offsets[:-1]) > 0 if len(counts) else np.zeros(0, bool)
-    lines = np.concatenate([np.arange(1, c + 1) for c in counts]) if counts else np.zeros(0, int)
+    (a NaN, an infinite, fractional or huge flag)."""
+    # a flag past int64 too: its cast would be a meaningless integer (the line parser names it)
+    flags = block[:, 4:]
+    bad_row = ~np.isfinite(block).all(1) | (flags != np.round(flags)).any(1) | (np.abs(flags) >= 2.0**63).any(1)
+    starts = np.cumsum([0] + counts[:-1]) if counts else np.zeros(0, np.int64)
+    lines = np.arange(len(block)) - np.repeat(starts, counts) + 1
     negative = ((block[:, 2] < 0) | (block[:, 3] < 0)) & ~bad_row
+    per_file = (lambda rows: np.add.reduceat(rows, starts) > 0) if counts else (lambda rows: np.zeros(0, bool))
     # a huge or non-finite field makes its row bad (accounted as a drop above); its cast to int is
     # meaningless, and numpy's RuntimeWarning about it would only be noise on the terminal
     with np.errstate(invalid="ignore", over="ignore"):
-        labels = [CATEGORIES.get(c, f"unknown:{c}") for c in np.nan_to_num(block[:, 5]).astype(np.int64).tolist()]
         ints = np.nan_to_num(block[:, 4:]).astype(np.int64)
+    labels = _labels(ints[:, 1])
     score, trunc, occl = ints[:, 0].tolist(), ints[:, 2].tolist(), ints[:, 3].tolist()
     line_list = lines.tolist()
     out: list[ObjectTable | None] = []
-    for k, (a, b) in enumerate(zip(offsets[:-1].tolist(), offsets[1:].tolist())):
-        if bad_file[k]:
+    for name, a, n, bad, neg in zip(files, starts.tolist(), counts, per_file(bad_row).tolist(),
+                                    per_file(negative).tolist()):
+        b = a + n
+        if bad:
             out.append(None)
             continue
-        keep = slice(a, b)
-        if negative[a:b].any():
+        if neg:
             for i in range(a, b):
                 if negative[i]:
-                    ledger.drop(files[k], "negative_size", line=line_list[i],
+                    ledger.drop(name, "negative_size", line=line_list[i],
                                 detail=f"w={block[i, 2]:g} h={block[i, 3]:g}")
             idx = [i for i in range(a, b) if not negative[i]]
             out.append(ObjectTable(labels=[labels[i] for i in idx], boxes=block[idx, :4],
@@ -107,9 +123,29 @@ def _tables(block: np.ndarray, files: list[str], counts: list[int], ledger: Ledg
                                    fields={"score": [score[i] for i in idx], "truncation": [trunc[i] for i in idx],
                                            "occlusion": [occl[i] for i in idx]}))
             continue
-        out.append(ObjectTable(labels=labels[keep], boxes=block[keep, :4], lines=line_list[keep],
-                               fields={"score": score[keep], "truncation": trunc[keep], "occlusion": occl[keep]}))
+        out.append(ObjectTable(labels=labels[a:b], boxes=block[a:b, :4], lines=line_list[a:b],
+                               fields={"score": score[a:b], "truncation": trunc[a:b], "occlusion": occl[a:b]}))
     return out
+
+
+# a character no integer has, or 19 digits in a row (int64 holds every 18-digit number)
+_NOT_INT64_TEXT = re.compile(r"[^0-9,\n+-]|[0-9]{19}")
+
+
+def _parse_block(text: str) -> np.ndarray | None:
+    """Comma-separated rows as float64, or None when numpy refuses the text. VisDrone's fields are
+    integers, and numpy's integer parser is about 4x its float parser, so a text of integers that
+    fit int64 goes to it. Anything else goes to the float parser: the integer parser reads a float
+    token (1e400) or an overflowing one through a float and casts it to a meaningless integer,
+    with only a DeprecationWarning. A "-0" goes to the float parser too, which keeps its sign as
+    float() does."""
+    integers = "-0" not in text and _NOT_INT64_TEXT.search(text) is None
+    try:
+        block = np.loadtxt(io.StringIO(text), delimiter=",", dtype=np.int64 if integers else np.float64, ndmin=2,
+                           comments=None)
+    except ValueError:
+        return None
+    return block.astype(np.float64, copy=False)
 
 
 def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[SourceImage]:
@@ -122,11 +158,7 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
     tables: dict[int, ObjectTable | None] = {}
     clean = [i for i, r in enumerate(rows) if r]
     if clean:
-        try:
-            block = np.loadtxt(io.StringIO("\n".join(texts[i].rstrip("\n") for i in clean)), delimiter=",",
-                               dtype=np.float64, ndmin=2, comments=None)
-        except ValueError:
-            block = None
+        block = _parse_block("\n".join(texts[i].rstrip("\n") for i in clean))
         if block is not None and block.shape == (sum(rows[i] for i in clean), 8):
             found = _tables(block, [files[i].name for i in clean], [rows[i] for i in clean], ledger)
             tables = dict(zip(clean, found))
