@@ -332,3 +332,114 @@ def test_frames_file_records_the_set_the_results_are_about(models, sample, tmp_p
     res = CliRunner().invoke(main, ["render", str(sample / "test-aerial.json"), "--results", str(tmp_path / "r.json"),
                                     "-o", str(tmp_path / "o")])
     assert res.exit_code == 2 and "test-pose.json" in res.output
+
+
+# ---------------------------------------------------------------- the fast path against the plain one (issue 24)
+
+
+def _heatmap_cases() -> list[np.ndarray]:
+    """Heatmaps with every kind of peak: noise, negative values, flat zeros, Gaussians anywhere
+    including on and past the edges (the refinement's every branch)."""
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:64, 0:48]
+    gauss = np.zeros((6, 17, 64, 48), np.float32)
+    for n in range(6):
+        for k in range(17):
+            cx, cy = rng.uniform(-2, 50), rng.uniform(-2, 66)
+            gauss[n, k] = np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * rng.uniform(0.5, 3) ** 2))
+    return [rng.random((5, 17, 64, 48)).astype(np.float32), (rng.random((5, 17, 64, 48)) - 0.5).astype(np.float32),
+            np.zeros((2, 17, 64, 48), np.float32), gauss]
+
+
+def test_batch_heatmap_decode_is_the_per_crop_decode():
+    from flypose_data.train.pose import decode_heatmap_batch
+
+    for hm in _heatmap_cases():
+        points, scores = decode_heatmap_batch(hm)
+        for i in range(len(hm)):
+            p, s = decode_heatmaps(hm[i])
+            assert np.array_equal(points[i], p) and np.array_equal(scores[i], s)
+
+
+def test_fast_crops_and_detector_input_are_the_plain_ones(models):
+    """The batched crops (one buffer, one normalisation) and the detector input written into
+    buffers made once hold the very values of the per-crop, per-frame code they replaced."""
+    import cv2
+
+    from flypose_data.predict.models import OnnxDetector, onnx_pose
+    from flypose_data.train.pose import _warp, normalise
+
+    rng = np.random.default_rng(3)
+    pose, det = onnx_pose(models["pose_onnx"]), OnnxDetector(models["det_onnx"])
+    for frame in [(rng.random((1080, 1920, 3)) * 255).astype(np.uint8), (rng.random((480, 640, 3)) * 255).astype(np.uint8)]:
+        boxes = np.array([[10, 20, 40, 90], [-30, -10, 80, 120], [600, 400, 200, 300], [0, 0, 1, 1]], np.float64)
+        for n in (4, 2, 3):  # the buffers grow and are reused
+            x, matrices = pose.crops(frame, boxes[:n])
+            plain = np.stack([normalise(_warp(frame, m)[:, :, ::-1]) for m in matrices]).astype(np.float32)
+            assert x.flags.c_contiguous and np.array_equal(x, plain)
+        ih, iw = det.input_size
+        plain_input = (cv2.resize(frame, (iw, ih), interpolation=cv2.INTER_LINEAR).astype(np.float32) / 255.0
+                       ).transpose(2, 0, 1)[None]
+        assert np.array_equal(det.preprocess(frame), plain_input)
+
+
+def test_fast_pose_keypoints_are_the_plain_pipelines(models):
+    """PoseModel on a frame gives, bit for bit, the keypoints of the plain pipeline: crop per box,
+    one model run per crop, decode_heatmaps and to_image per crop."""
+    from flypose_data.predict.models import onnx_pose
+    from flypose_data.train.pose import _warp, normalise
+
+    session = ort.InferenceSession(str(models["pose_onnx"]), providers=["CPUExecutionProvider"])
+    frame = (np.random.default_rng(4).random((720, 1280, 3)) * 255).astype(np.uint8)
+    boxes = np.array([[100, 50, 60, 150], [400, 300, 30, 80], [1200, 650, 100, 100]], np.float64)
+    fast = onnx_pose(models["pose_onnx"])(frame, boxes)
+    for i, b in enumerate(boxes):
+        m = crop_matrix(b, 1.1)
+        hm = session.run(None, {session.get_inputs()[0].name: normalise(_warp(frame, m)[:, :, ::-1])[None]})[0][0]
+        pts, scores = decode_heatmaps(hm)
+        assert np.allclose(fast[i, :, :2], to_image(pts, m), atol=1e-4)  # one run per crop vs one batch
+        assert np.allclose(fast[i, :, 2], scores, atol=1e-5)
+
+
+def test_predict_reading_ahead_gives_the_results_of_reading_in_turn(models, tmp_path):
+    import cv2
+
+    from flypose_data.predict.models import OnnxDetector, onnx_pose
+    from flypose_data.predict.pipeline import predict
+
+    rng = np.random.default_rng(5)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i in range(5):
+        cv2.imwrite(str(folder / f"{i:03d}.jpg"), (rng.random((360, 640, 3)) * 255).astype(np.uint8))
+    (folder / "003.jpg").write_bytes(b"not a jpeg")  # a bad frame among good ones, in its place
+    det, pose = OnnxDetector(models["det_onnx"]), onnx_pose(models["pose_onnx"])
+    ahead = predict(folder, det, pose, det_threshold=0.0)
+    in_turn = predict(folder, det, pose, det_threshold=0.0, prefetch=False)
+    assert ahead.results == in_turn.results and len(ahead.results) > 0
+    assert ahead.frames == in_turn.frames and "error" in ahead.frames[3]
+
+
+def test_read_ahead_keeps_order_raises_in_place_and_closes_its_source():
+    from flypose_data.errors import FlyposeError
+    from flypose_data.predict.pipeline import read_ahead
+
+    closed = []
+
+    def source():
+        try:
+            yield from range(5)
+            raise FlyposeError("frame 6 could not be read")
+        finally:
+            closed.append(True)
+
+    got = []
+    with pytest.raises(FlyposeError, match="frame 6"):
+        for item in read_ahead(source()):
+            got.append(item)
+    assert got == [0, 1, 2, 3, 4] and closed == [True]
+    closed.clear()
+    early = read_ahead(source())
+    assert next(early) == 0
+    early.close()  # the consumer stops: the reader stops and the source is closed
+    assert closed == [True]

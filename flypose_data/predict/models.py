@@ -24,13 +24,27 @@ import numpy as np
 from ..errors import FlyposeError, extra_hint
 
 
+def session_options():
+    """Full graph optimisation and one intra-op thread per core (onnxruntime's default counts
+    physical cores, half of them on a hyper-threaded machine); the detector and the pose model run
+    one after the other, so each may use every core."""
+    import os
+
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.intra_op_num_threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return opts
+
+
 def _session(path: Path):
     try:
         import onnxruntime as ort
     except ImportError:
         raise FlyposeError(f"ONNX models need onnxruntime: {extra_hint('predict')}") from None
     try:
-        return ort.InferenceSession(str(path), providers=ort.get_available_providers())
+        return ort.InferenceSession(str(path), sess_options=session_options(), providers=ort.get_available_providers())
     except Exception as exc:  # onnxruntime raises its own Fail/InvalidGraph
         raise FlyposeError(f"{path}: onnxruntime could not load it ({str(exc).splitlines()[0]})") from None
 
@@ -48,13 +62,29 @@ class OnnxDetector:
         shape = self.session.get_inputs()[0].shape
         self.input_size = (int(shape[2]), int(shape[3])) if all(isinstance(v, int) for v in shape[2:]) else (1280, 1280)
 
+        self._resized = np.empty((*self.input_size, 3), np.uint8)
+        self._input = np.empty((1, 3, *self.input_size), np.float32)
+
     def __call__(self, frame_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        h, w = frame_bgr.shape[:2]
+        return self.postprocess(self.run(self.preprocess(frame_bgr), w, h))
+
+    def preprocess(self, frame_bgr: np.ndarray) -> np.ndarray:
+        """The model input: the frame resized and / 255, written into buffers made once (the same
+        values as `resize(...).astype(float32) / 255`, with no new arrays per frame)."""
         import cv2
 
-        h, w = frame_bgr.shape[:2]
-        x = cv2.resize(frame_bgr, (self.input_size[1], self.input_size[0]), interpolation=cv2.INTER_LINEAR)
-        x = (x.astype(np.float32) / 255.0).transpose(2, 0, 1)[None]
-        labels, boxes, scores = self.session.run(None, {"images": x, "orig_target_sizes": np.array([[w, h]], np.int64)})
+        cv2.resize(frame_bgr, (self.input_size[1], self.input_size[0]), dst=self._resized,
+                   interpolation=cv2.INTER_LINEAR)
+        np.divide(self._resized.transpose(2, 0, 1), np.float32(255.0), out=self._input[0])
+        return self._input
+
+    def run(self, x: np.ndarray, width: int, height: int) -> list[np.ndarray]:
+        return self.session.run(None, {"images": x, "orig_target_sizes": np.array([[width, height]], np.int64)})
+
+    @staticmethod
+    def postprocess(outputs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        labels, boxes, scores = outputs
         keep = labels[0] == 0
         return boxes[0][keep].astype(np.float64), scores[0][keep].astype(np.float64)
 
@@ -94,23 +124,55 @@ class PoseModel:
             raise FlyposeError(f"--convention {convention!r}: choose one of {', '.join(CONVENTIONS)}")
         self.run, self.padding, self.flip_test, self.batch = run, padding, flip_test, max(1, batch)
         self.convention = convention
+        self._warped: np.ndarray | None = None   # crop buffers, grown to the most boxes seen in a frame
+        self._scratch: np.ndarray | None = None
 
     def __call__(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
-        from ..train.pose import _warp, crop_matrix, decode_heatmaps, normalise, to_image
-
         if not len(boxes_xywh):
             return np.zeros((0, 17, 3))
         if self.convention == "flypose-reference":
             return self._reference(frame_bgr, np.asarray(boxes_xywh, np.float64))
+        x, matrices = self.crops(frame_bgr, boxes_xywh)
+        return self.decode(self.heatmaps(x), matrices)
+
+    def crops(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """The model input of every box ([N, 3, 256, 192] float32) and the crop matrices. Each crop
+        is warped from the BGR frame into one uint8 buffer, then the batch is turned to RGB and
+        normalised at once: the values of train.pose's normalise(_warp(...)[:, :, ::-1]) per crop."""
+        import cv2
+
+        from ..train.pose import INPUT_SIZE, MEAN, STD, crop_matrix
+
         matrices = [crop_matrix(b, self.padding) for b in boxes_xywh]
-        # warp the BGR frame and turn only the crops to RGB: no copy of the whole frame
-        x = np.stack([normalise(_warp(frame_bgr, m)[:, :, ::-1]) for m in matrices]).astype(np.float32)
-        hm = np.concatenate([self._heatmaps(x[i:i + self.batch]) for i in range(0, len(x), self.batch)])
-        out = np.zeros((len(boxes_xywh), hm.shape[1], 3))
-        for i, (m, h) in enumerate(zip(matrices, hm)):
-            pts, scores = decode_heatmaps(h)
-            out[i, :, :2] = to_image(pts, m)
-            out[i, :, 2] = scores
+        n, (w, h) = len(matrices), INPUT_SIZE
+        if self._warped is None or len(self._warped) < n:
+            self._warped = np.empty((n, h, w, 3), np.uint8)
+            self._scratch = np.empty((n, h, w, 3), np.float32)
+        frame = np.ascontiguousarray(frame_bgr)
+        for i, m in enumerate(matrices):
+            cv2.warpAffine(frame, m, INPUT_SIZE, dst=self._warped[i], flags=cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        f = self._scratch[:n]
+        np.divide(self._warped[:n, :, :, ::-1], np.float32(255.0), out=f)
+        np.subtract(f, MEAN, out=f)
+        np.divide(f, STD, out=f)
+        return np.ascontiguousarray(f.transpose(0, 3, 1, 2)), matrices
+
+    def heatmaps(self, x: np.ndarray) -> np.ndarray:
+        """The model's heatmaps of a batch of crops, `batch` crops per run."""
+        return np.concatenate([self._heatmaps(x[i:i + self.batch]) for i in range(0, len(x), self.batch)])
+
+    @staticmethod
+    def decode(hm: np.ndarray, matrices: list[np.ndarray]) -> np.ndarray:
+        """[N, K, 3] keypoints in image pixels and peak scores: train.pose's decode_heatmaps and
+        to_image for every crop, with the peaks and their refinement found for the whole batch."""
+        from ..train.pose import decode_heatmap_batch, to_image
+
+        pts, scores = decode_heatmap_batch(hm)
+        out = np.zeros((len(hm), hm.shape[1], 3))
+        for i, m in enumerate(matrices):
+            out[i, :, :2] = to_image(pts[i], m)
+        out[:, :, 2] = scores
         return out
 
     def _reference(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:

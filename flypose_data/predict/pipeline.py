@@ -160,6 +160,51 @@ def _latest_frames(cap, dropped: list[int] | None) -> Iterator[tuple[np.ndarray,
         yield frame
 
 
+def read_ahead(frames: Iterator[Frame], depth: int = 2) -> Iterator[Frame]:
+    """`frames`, read and decoded up to `depth` frames ahead in a thread (OpenCV's decode lets go
+    of the GIL, so it overlaps the models' runs). An error in the reader is raised here, in order;
+    leaving early stops the reader and closes `frames`."""
+    import queue
+    import threading
+
+    q: queue.Queue = queue.Queue(depth)
+    stop = threading.Event()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                q.put(item, timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        try:
+            for frame in frames:
+                if not put(("frame", frame)):
+                    return
+            put(("end", None))
+        except BaseException as exc:  # handed to the consumer, raised there
+            put(("error", exc))
+        finally:
+            frames.close()
+
+    reader = threading.Thread(target=work, name="flypose-read-ahead", daemon=True)
+    reader.start()
+    try:
+        while True:
+            kind, item = q.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                raise item
+            yield item
+    finally:
+        stop.set()
+        reader.join()
+
+
 def nms(boxes_xyxy: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
     """Indices kept by greedy NMS at `iou` (the reference post-processing's 0.3), by score."""
     from ..core.geometry import iou_matrix
@@ -180,10 +225,12 @@ def nms(boxes_xyxy: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
 
 def predict(source: str | Path, detector=None, pose=None, *, images_root: str | Path | None = None,
             det_threshold: float = 0.7, nms_iou: float | None = 0.3, kpt_threshold: float = 0.2,
-            max_frames: int | None = None, render: str | Path | None = None, convention: str = "udp") -> Prediction:
+            max_frames: int | None = None, render: str | Path | None = None, convention: str = "udp",
+            prefetch: bool = True) -> Prediction:
     """Run the pipeline. `detector` alone gives box results; `pose` alone needs a COCO source
     (its ground-truth boxes, score 1); both give keypoint results with person scores (the box
-    score times the mean keypoint score above `kpt_threshold`)."""
+    score times the mean keypoint score above `kpt_threshold`). `prefetch=False` reads each
+    frame only when the one before is done (the results are the same)."""
     if detector is None and pose is None:
         raise FlyposeError("give --detector, --pose, or both")
     if detector is None and not str(source).lower().endswith(".json"):
@@ -198,8 +245,11 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
     about: dict[str, Any] = {}
     t0 = time.perf_counter()
     try:
-        for frame in frames_of(source, images_root=images_root, max_frames=max_frames, with_boxes=detector is None,
-                               dropped=dropped, about=about):
+        frames_in = frames_of(source, images_root=images_root, max_frames=max_frames, with_boxes=detector is None,
+                              dropped=dropped, about=about)
+        # a stream already reads in a thread of its own (the latest frame); anything else is read
+        # and decoded one frame ahead, while the models run on the one before
+        for frame in (frames_in if is_stream(str(source)) or not prefetch else read_ahead(frames_in)):
             if frame.error is not None:
                 frames.append({"id": frame.id, "file_name": frame.name, "error": frame.error})
                 continue

@@ -87,6 +87,49 @@ def decode_heatmaps(heatmaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, scores.astype(np.float64)
 
 
+def decode_heatmap_batch(heatmaps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """decode_heatmaps of every crop of a batch ([N, K, H, W] -> [N, K, 2] points, [N, K] scores),
+    the same numbers: the peaks and the three pixels of each refinement gathered for the whole
+    batch, each logarithm taken by math.log as _refine takes it (numpy's log may differ in the
+    last bit), the arithmetic in _refine's order."""
+    n, k, h, w = heatmaps.shape
+    flat = heatmaps.reshape(n, k, -1)
+    idx = flat.argmax(-1)
+    scores = np.take_along_axis(flat, idx[..., None], -1)[..., 0]
+    ys, xs = np.divmod(idx, w)
+    rows = np.arange(n)[:, None], np.arange(k)[None, :]
+    # along x: the peak's row; along y: its column (`line[j]` of _refine, for j = a, a + 1, a + 2)
+    dx = _refine_batch(lambda j: heatmaps[rows[0], rows[1], ys, j], xs, w)
+    dy = _refine_batch(lambda j: heatmaps[rows[0], rows[1], j, xs], ys, h)
+    out = np.stack([xs + dx, ys + dy], -1).astype(np.float64)
+    return out, scores.astype(np.float64)
+
+
+def _refine_batch(line_at, i: np.ndarray, length: int) -> np.ndarray:
+    """_refine at every peak: `line_at(j)` gives the line's values at indices j (one per peak)."""
+    if length < 3:
+        return np.zeros(i.shape)
+    a = np.clip(i - 1, 0, length - 3)
+    y0, y1, y2 = line_at(a), line_at(a + 1), line_at(a + 2)
+    out = np.zeros(i.shape)
+    positive = (y0 > 0) & (y1 > 0) & (y2 > 0)
+    inner = (i > 0) & (i < length - 1)
+    near = np.clip(i, 1, length - 2)  # in range for the edge peaks too; used only where inner
+    quarter = 0.25 * np.sign(line_at(near + 1) - line_at(near - 1)).astype(np.float64)
+    out[inner] = quarter[inner]
+    where = np.nonzero(positive)
+    offsets = []
+    for v0, v1, v2, first, peak in zip(y0[where].tolist(), y1[where].tolist(), y2[where].tolist(),
+                                       a[where].tolist(), i[where].tolist()):
+        l0, l1, l2 = math.log(v0), math.log(v1), math.log(v2)
+        denom = l0 - 2 * l1 + l2
+        offsets.append(min(max(first + 1 + 0.5 * (l0 - l2) / denom - peak, -0.5), 0.5) if denom < 0 else None)
+    parabola = np.array([o is not None for o in offsets], bool)
+    if parabola.any():
+        out[tuple(w[parabola] for w in where)] = [o for o in offsets if o is not None]
+    return out
+
+
 def _refine(line: np.ndarray, i: int) -> float:
     """Sub-pixel offset of a peak at `i`: the vertex of the parabola through the log values of
     three neighbouring pixels (i-1, i, i+1; at an edge the three nearest), which is exact for a
