@@ -124,8 +124,7 @@ class PoseModel:
             raise FlyposeError(f"--convention {convention!r}: choose one of {', '.join(CONVENTIONS)}")
         self.run, self.padding, self.flip_test, self.batch = run, padding, flip_test, max(1, batch)
         self.convention = convention
-        self._warped: np.ndarray | None = None   # crop buffers, grown to the most boxes seen in a frame
-        self._scratch: np.ndarray | None = None
+        self._warped: np.ndarray | None = None   # the crop buffer, grown to the most boxes seen in a frame
 
     def __call__(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> np.ndarray:
         if not len(boxes_xywh):
@@ -138,7 +137,8 @@ class PoseModel:
     def crops(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
         """The model input of every box ([N, 3, 256, 192] float32) and the crop matrices. Each crop
         is warped from the BGR frame into one uint8 buffer, then the batch is turned to RGB and
-        normalised at once: the values of train.pose's normalise(_warp(...)[:, :, ::-1]) per crop."""
+        normalised at once: the values of train.pose's normalise(_warp(...)[:, :, ::-1]) per crop.
+        The input is a new array each call (the caller may keep it, as flip_spread does)."""
         import cv2
 
         from ..train.pose import INPUT_SIZE, MEAN, STD, crop_matrix
@@ -147,16 +147,18 @@ class PoseModel:
         n, (w, h) = len(matrices), INPUT_SIZE
         if self._warped is None or len(self._warped) < n:
             self._warped = np.empty((n, h, w, 3), np.uint8)
-            self._scratch = np.empty((n, h, w, 3), np.float32)
         frame = np.ascontiguousarray(frame_bgr)
         for i, m in enumerate(matrices):
             cv2.warpAffine(frame, m, INPUT_SIZE, dst=self._warped[i], flags=cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        f = self._scratch[:n]
-        np.divide(self._warped[:n, :, :, ::-1], np.float32(255.0), out=f)
-        np.subtract(f, MEAN, out=f)
-        np.divide(f, STD, out=f)
-        return np.ascontiguousarray(f.transpose(0, 3, 1, 2)), matrices
+        # to RGB planes while still uint8 (a quarter of the bytes), then the arithmetic over whole
+        # planes: the per-channel mean and std would otherwise run over rows of three values
+        x = np.ascontiguousarray(self._warped[:n, :, :, ::-1].transpose(0, 3, 1, 2)).astype(np.float32)
+        x /= np.float32(255.0)
+        for c in range(3):
+            x[:, c] -= MEAN[c]
+            x[:, c] /= STD[c]
+        return x, matrices
 
     def heatmaps(self, x: np.ndarray) -> np.ndarray:
         """The model's heatmaps of a batch of crops, `batch` crops per run."""
