@@ -39,7 +39,6 @@ import io
 import itertools
 from itertools import repeat
 from operator import itemgetter
-import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,9 +64,6 @@ TINY_AREA_RANGES: dict[str, tuple[float, float]] = {
 BBOX_NAMES = ("AP", "AP50", "AP75", "AP_small", "AP_medium", "AP_large",
               "AR_{0}", "AR_{1}", "AR_{2}", "AR_small", "AR_medium", "AR_large")
 KPT_NAMES = ("AP", "AP50", "AP75", "AP_medium", "AP_large", "AR", "AR50", "AR75", "AR_medium", "AR_large")
-
-log = logging.getLogger(__name__)
-
 
 @dataclass
 class EvalResult:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import gc
 import hashlib
 import os
@@ -12,7 +13,6 @@ from pathlib import Path
 from typing import Any, Iterator
 
 import orjson
-import yaml
 
 from .errors import FlyposeError
 
@@ -308,34 +308,44 @@ YAML_MAX_DEPTH = 64           # nesting no recipe, card or suite needs
 YAML_MAX_NODES = 100_000      # nodes after expanding aliases: a 9x9 alias bomb is 9^9
 
 
-class _LimitedLoader(yaml.SafeLoader):
-    """SafeLoader that refuses documents nested deeper than YAML_MAX_DEPTH or whose aliases
-    expand beyond YAML_MAX_NODES nodes, before anything is built from them (an alias bomb
-    costs nothing to parse and everything to walk)."""
+@functools.cache
+def _limited_loader():
+    """The YAML loader class, made on first use: PyYAML's import (25 ms) is paid by the commands
+    that read YAML, not by every import of this module (eval reads none)."""
+    import yaml
 
-    def compose_document(self):
-        node = super().compose_document()
-        _check_node_budget(node, self.name)
-        return node
+    class LimitedLoader(yaml.SafeLoader):
+        """SafeLoader that refuses documents nested deeper than YAML_MAX_DEPTH or whose aliases
+        expand beyond YAML_MAX_NODES nodes, before anything is built from them (an alias bomb
+        costs nothing to parse and everything to walk)."""
 
-    def construct_mapping(self, node, deep=False):
-        """A key given twice in one mapping is an error (YAML keeps the last in silence)."""
-        seen: dict = {}
-        for key_node, _ in node.value:
-            if key_node.tag == "tag:yaml.org,2002:merge":
-                continue
-            key = self.construct_object(key_node, deep=True)
-            try:
-                first = seen.setdefault(key, key_node)
-            except TypeError:
-                continue  # an unhashable key: the base class says so
-            if first is not key_node:
-                raise FlyposeError(f"{self.name} line {key_node.start_mark.line + 1}: the key {key!r} is given twice "
-                                   f"(first on line {first.start_mark.line + 1}); YAML would keep only the last")
-        return super().construct_mapping(node, deep=deep)
+        def compose_document(self):
+            node = super().compose_document()
+            _check_node_budget(node, self.name)
+            return node
+
+        def construct_mapping(self, node, deep=False):
+            """A key given twice in one mapping is an error (YAML keeps the last in silence)."""
+            seen: dict = {}
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.setdefault(key, key_node)
+                except TypeError:
+                    continue  # an unhashable key: the base class says so
+                if first is not key_node:
+                    raise FlyposeError(f"{self.name} line {key_node.start_mark.line + 1}: the key {key!r} is given twice "
+                                       f"(first on line {first.start_mark.line + 1}); YAML would keep only the last")
+            return super().construct_mapping(node, deep=deep)
+
+    return LimitedLoader
 
 
 def _check_node_budget(root: yaml.Node | None, source: str) -> None:
+    import yaml
+
     sizes: dict[int, int] = {}  # id(node) -> expanded node count (an alias counts in full each time)
 
     def size(node: yaml.Node, depth: int) -> int:
@@ -363,7 +373,9 @@ def read_yaml(path: str | os.PathLike) -> Any:
     """A YAML file (safe_load), read as text by read_text, with depth and alias limits."""
     path = Path(path)
     text = read_text(path, lenient=False)
-    loader = _LimitedLoader(text)
+    import yaml
+
+    loader = _limited_loader()(text)
     loader.name = str(path)
     try:
         return loader.get_single_data()
@@ -391,8 +403,10 @@ def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
 
 def yaml_line(path: str | os.PathLike, keys: list) -> int | None:
     """1-based line of the YAML node at `keys` (mapping keys / sequence indices), or its parent."""
+    import yaml
+
     try:
-        node = yaml.compose(read_text(path, lenient=False), Loader=_LimitedLoader)
+        node = yaml.compose(read_text(path, lenient=False), Loader=_limited_loader())
     except (yaml.YAMLError, OSError, FlyposeError, RecursionError):
         return None
     line = node.start_mark.line + 1 if node is not None else None

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -128,8 +127,18 @@ def _tables(block: np.ndarray, files: list[str], counts: list[int], ledger: Ledg
     return out
 
 
-# a character no integer has, or 19 digits in a row (int64 holds every 18-digit number)
-_NOT_INT64_TEXT = re.compile(r"[^0-9,\n+-]|[0-9]{19}")
+_INTEGER_BYTES = b"0123456789,\n+-"
+_DIGITS_TO_ZERO = bytes.maketrans(b"123456789", b"000000000")
+
+
+def _int64_text(text: str) -> bool:
+    """Only integers that fit int64 (no other character, never 19 digits in a row: int64 holds
+    every 18-digit number) and no "-0". Bytes translations, not a regex: a scan of the 7 MB of a
+    VisDrone split's labels takes milliseconds instead of a third of a second."""
+    if "-0" in text or not text.isascii():
+        return False
+    raw = text.encode("ascii")
+    return not raw.translate(None, _INTEGER_BYTES) and raw.translate(_DIGITS_TO_ZERO).find(b"0" * 19) < 0
 
 
 def _parse_block(text: str) -> np.ndarray | None:
@@ -139,7 +148,7 @@ def _parse_block(text: str) -> np.ndarray | None:
     token (1e400) or an overflowing one through a float and casts it to a meaningless integer,
     with only a DeprecationWarning. A "-0" goes to the float parser too, which keeps its sign as
     float() does."""
-    integers = "-0" not in text and _NOT_INT64_TEXT.search(text) is None
+    integers = _int64_text(text)
     try:
         block = np.loadtxt(io.StringIO(text), delimiter=",", dtype=np.int64 if integers else np.float64, ndmin=2,
                            comments=None)
