@@ -219,9 +219,12 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         from tqdm import tqdm
 
         shown = tqdm(names, desc=card.name, unit="img", leave=False)
+    root_s = str(root)
     for name in shown:
         image = by_name[name]
-        path = root / name
+        # a string, not root / name: a Path per image is most of this loop's own time (the names
+        # are safe_relative's POSIX form, so on POSIX the join is the Path's own text)
+        path = os.path.join(root_s, name) if os.sep == "/" else str(root / name)
         w, h = image.width, image.height
         if not guard.allows(path):
             ledger.image_problem(name, "outside_root", f"{path} resolves outside {root}; refused")
@@ -243,7 +246,7 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         elif not (w and h):
             size = header_size(path)
             if size is None:
-                reason = "image_unreadable" if path.is_file() else "image_not_found"
+                reason = "image_unreadable" if os.path.isfile(path) else "image_not_found"
                 ledger.image_problem(name, reason,
                                      f"no size in the annotation and none readable from {path}")
                 _drop_all(ledger, image, reason)

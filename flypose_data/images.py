@@ -60,7 +60,7 @@ def header_size(path: Path) -> tuple[int, int] | None:
     first bytes, in one read; anything else is imagesize's, as before. The fast path answers only
     where imagesize's own walk gives the same size (tests/test_images.py compares the two)."""
     try:  # non-blocking, so a FIFO opens at once; it is then refused as not a regular file
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+        fd = os.open(path, _HEADER_FLAGS)
     except (OSError, ValueError):
         return None
     try:
@@ -84,6 +84,7 @@ def header_size(path: Path) -> tuple[int, int] | None:
 
 
 HEADER_BYTES = 8192
+_HEADER_FLAGS = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
 _NOT_SOF = (0xC4, 0xC8, 0xCC)  # DHT, JPG, DAC: in the SOF range, but no frame header
 
 

@@ -175,10 +175,13 @@ def write_json(path: str | os.PathLike, obj: Any, indent: bool = False) -> Path:
     return atomic_write_bytes(path, data)
 
 
+READ_FLAGS = os.O_RDONLY | getattr(os, "O_BINARY", 0)  # binary on Windows; computed once, files are read by the thousand
+
+
 def read_bytes(path: str | os.PathLike) -> bytes:
     """A file's bytes; a missing file is one line naming it."""
     try:
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_BINARY", 0))
+        fd = os.open(path, READ_FLAGS)
     except FileNotFoundError:
         raise FlyposeError(f"{path}: file not found") from None
     try:
