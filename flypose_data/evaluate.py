@@ -146,7 +146,6 @@ def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False,
     wins) but lists both per image, so it scores two copies of one record. The caller's dicts are
     copied unless `owned` (loaded here from a file: no one else holds them).
     """
-    warnings = []
     anns = gt.get("annotations", [])
     get = dict.get
     left_out = 0
@@ -180,7 +179,19 @@ def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False,
         missing_nkpt = [a for a in anns if "num_keypoints" not in a and isinstance(a.get("keypoints"), list)]
         for a in missing_nkpt:
             a["num_keypoints"] = sum(1 for v in a["keypoints"][2::3] if v > 0)
-    missing_area, missing_crowd, missing_nkpt = len(missing_area), len(missing_crowd), len(missing_nkpt)
+    warnings = gt_warnings(source, len(missing_area), len(missing_crowd), len(missing_nkpt), left_out, category,
+                           rows[ids.index(0)] if 0 in ids else None)
+    cats = gt.get("categories") or [{"id": 1, "name": "person"}]
+    if category is not None:
+        cats = [category]
+    return {**gt, "annotations": anns, "categories": cats}, warnings
+
+
+def gt_warnings(source: str, missing_area: int, missing_crowd: int, missing_nkpt: int, left_out: int,
+                category: dict | None, id_zero_at: int | None) -> list[str]:
+    """What prepare_gt says of the ground truth: the fields it filled in, the objects of other
+    categories it left out, and an annotation with id 0 (at that index of the file)."""
+    warnings = []
     if missing_area:
         warnings.append(f"{source}: {missing_area} annotation(s) had no 'area'; used w*h of the box")
     if missing_crowd:
@@ -191,14 +202,11 @@ def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False,
     if left_out:
         warnings.append(f"{source}: {left_out} ground-truth object(s) of other categories left out "
                         f"(evaluating {category['name']!r}; --category all evaluates every category)")
-    if 0 in ids:
-        warnings.append(f"{source}: annotations[{rows[ids.index(0)]}] has id 0, which pycocotools reads as 'no match': a "
+    if id_zero_at is not None:
+        warnings.append(f"{source}: annotations[{id_zero_at}] has id 0, which pycocotools reads as 'no match': a "
                         "detection matched to it counts as a false positive. Scored with pycocotools itself so the "
                         "number is the reference's; renumber the ids from 1 for a score without that quirk")
-    cats = gt.get("categories") or [{"id": 1, "name": "person"}]
-    if category is not None:
-        cats = [category]
-    return {**gt, "annotations": anns, "categories": cats}, warnings
+    return warnings
 
 
 def check_results(results: Any, image_ids: set, cat_ids: set, iou_type: str, n_keypoints: int,

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flypose_data.errors import FlyposeError
-from flypose_data.evaluate import _check_each, _results_pass, check_results, prepare_gt
+from flypose_data.evaluate import _check_each, _results_pass, check_results, gt_warnings, prepare_gt
 
 K = 17
 IMAGE_IDS = {1, 2, 3}
@@ -124,8 +124,8 @@ def test_column_check_passes_a_clean_results_list():
 
 
 def prepare_gt_reference(gt, source="ground truth", owned=False, category=None, iou_type="bbox"):
-    """prepare_gt as a loop over every record (the implementation before the column version)."""
-    warnings = []
+    """prepare_gt as a loop over every record (the implementation before the column version; the
+    messages are made by the same gt_warnings)."""
     anns = []
     missing_area = missing_crowd = missing_nkpt = left_out = 0
     seen: dict = {}
@@ -149,20 +149,7 @@ def prepare_gt_reference(gt, source="ground truth", owned=False, category=None, 
             a["num_keypoints"] = sum(1 for v in a["keypoints"][2::3] if v > 0)
             missing_nkpt += 1
         anns.append(a)
-    if missing_area:
-        warnings.append(f"{source}: {missing_area} annotation(s) had no 'area'; used w*h of the box")
-    if missing_crowd:
-        warnings.append(f"{source}: {missing_crowd} annotation(s) had no 'iscrowd'; used 0")
-    if missing_nkpt:
-        warnings.append(f"{source}: {missing_nkpt} annotation(s) had no 'num_keypoints'; counted the points with v > 0 "
-                        "(pycocotools raises without it)")
-    if left_out:
-        warnings.append(f"{source}: {left_out} ground-truth object(s) of other categories left out "
-                        f"(evaluating {category['name']!r}; --category all evaluates every category)")
-    if 0 in seen:
-        warnings.append(f"{source}: annotations[{seen[0]}] has id 0, which pycocotools reads as 'no match': a "
-                        "detection matched to it counts as a false positive. Scored with pycocotools itself so the "
-                        "number is the reference's; renumber the ids from 1 for a score without that quirk")
+    warnings = gt_warnings(source, missing_area, missing_crowd, missing_nkpt, left_out, category, seen.get(0))
     cats = gt.get("categories") or [{"id": 1, "name": "person"}]
     if category is not None:
         cats = [category]
