@@ -8,7 +8,7 @@ import os
 import re
 from collections import Counter
 from dataclasses import dataclass
-from itertools import repeat
+from itertools import chain, count, repeat
 from operator import itemgetter
 from pathlib import Path
 from typing import Any
@@ -304,47 +304,47 @@ def _point_box(point: tuple[float, float], size: float | None) -> tuple[float, f
 
 
 class _Columns:
-    """Every object of a split as columns, in image order then source order. Boxes are kept as
-    the readers' arrays and joined once (a table per label file, thousands of them)."""
+    """Every object of a split as columns, in image order then source order. Each image's objects
+    and table are kept as they come (a segment) and every column is joined once at the end: a
+    split has a table per label file, thousands of them, and extending eight lists per file was
+    most of this step's time."""
 
     def __init__(self, field_names: set[str]):
-        self.image: list[int] = []
-        self.labels: list[str] = []
-        self._boxes: list[np.ndarray] = []
-        self.lines: list[int | None] = []
-        self.source_ids: list[Any] = []
-        self.pseudo: list[bool] = []
-        self.keypoints: list[list[float] | None] = []
-        self.fields: dict[str, list] = {k: [] for k in field_names}
+        self.field_names = sorted(field_names)
+        # (image row, count, labels, boxes, lines, source ids, pseudo flags, keypoints, fields);
+        # None for the columns a table does not have (no ids, real boxes, no keypoints)
+        self._segments: list[tuple] = []
 
     def add_objects(self, k: int, objects: list[SourceObject], point_box_size: float | None) -> None:
         if not objects:
             return
-        self._boxes.append(np.array([o.bbox if o.bbox is not None else _point_box(o.point, point_box_size)
-                                     for o in objects], np.float64).reshape(-1, 4))
-        self.image.extend([k] * len(objects))
-        self.labels.extend([o.label for o in objects])
-        self.lines.extend([o.line for o in objects])
-        self.source_ids.extend([o.source_id for o in objects])
-        self.pseudo.extend([o.bbox is None for o in objects])
-        self.keypoints.extend([o.keypoints for o in objects])
-        for key, col in self.fields.items():
-            col.extend([o.fields.get(key) for o in objects])
+        boxes = np.array([o.bbox if o.bbox is not None else _point_box(o.point, point_box_size) for o in objects],
+                         np.float64).reshape(-1, 4)
+        self._segments.append((k, len(objects), [o.label for o in objects], boxes, [o.line for o in objects],
+                               [o.source_id for o in objects], [o.bbox is None for o in objects],
+                               [o.keypoints for o in objects],
+                               {key: [o.fields.get(key) for o in objects] for key in self.field_names}))
 
     def add_table(self, k: int, t) -> None:
-        n = len(t)
-        self._boxes.append(np.asarray(t.boxes, np.float64).reshape(-1, 4))
-        self.image.extend([k] * n)
-        self.labels.extend(t.labels)
-        self.lines.extend(t.lines)
-        self.source_ids.extend([None] * n)
-        self.pseudo.extend([False] * n)
-        self.keypoints.extend([None] * n)
-        for key, col in self.fields.items():
-            col.extend(t.fields.get(key, [None] * n))
+        boxes = t.boxes
+        if not (type(boxes) is np.ndarray and boxes.dtype == np.float64 and boxes.ndim == 2):  # a reader's rows as given
+            boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
+        self._segments.append((k, len(t), t.labels, boxes, t.lines, None, None, None, t.fields))
 
-    def boxes(self) -> np.ndarray:
-        return np.concatenate(self._boxes) if self._boxes else np.zeros((0, 4))
+    def join(self) -> None:
+        """The columns: image, labels, lines, source_ids, pseudo, keypoints (lists), fields (a
+        list per name) and boxes (n x 4)."""
+        segs = self._segments
+
+        def column(i: int, missing=None) -> list:
+            return list(chain.from_iterable(s[i] if s[i] is not None else repeat(missing, s[1]) for s in segs))
+
+        self.image = list(chain.from_iterable(repeat(s[0], s[1]) for s in segs))
+        self.labels, self.lines = column(2), column(4)
+        self.source_ids, self.pseudo, self.keypoints = column(5), column(6, False), column(7)
+        self.fields = {key: list(chain.from_iterable(s[8].get(key) or repeat(None, s[1]) for s in segs))
+                       for key in self.field_names}
+        self.boxes = np.concatenate([s[3] for s in segs]) if segs else np.zeros((0, 4))
 
 
 def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple[int, int]],
@@ -357,13 +357,14 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
         cols.add_objects(k, image.objects, point_box_size)
         if image.table is not None:
             cols.add_table(k, image.table)
+    cols.join()
     n = len(cols.labels)
     if n == 0:
         return []
     img = np.asarray(cols.image, np.int64)
     wh = np.asarray(sizes, np.float64)
     iw, ih = wh[img, 0], wh[img, 1]
-    x, y, bw, bh = cols.boxes().T
+    x, y, bw, bh = cols.boxes.T
     normalised = np.asarray([im.normalised for im in images], bool)[img]
     x, bw = np.where(normalised, x * iw, x), np.where(normalised, bw * iw, bw)
     y, bh = np.where(normalised, y * ih, y), np.where(normalised, bh * ih, bh)
@@ -425,33 +426,25 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     kp_counts = dict(zip(kp_rows, num_keypoints([kps[j] for j in kp_rows]).tolist())) if kp_rows else {}
     x0, y0, cwk, chk = box[rows].T.tolist()
     area = (cw * ch)[rows].tolist()
-    columns = zip(_gather(cols.labels, rows), _gather(cols.pseudo, rows), clipped[rows].tolist(),
-                  reason[rows].tolist(), _gather(cols.fields["occlusion"], rows),
-                  _gather(cols.fields["truncation"], rows), _gather(cols.source_ids, rows),
-                  _gather(cols.lines, rows), (img[rows] + 1).tolist(), x0, y0, cwk, chk, area)
-    out: list[dict[str, Any]] = []
-    for j, (label, pseudo, clip, r, occlusion, truncation, sid, line, image_id, bx, by, bwk, bhk, a) \
-            in enumerate(columns):
-        if pseudo or sid is not None or occlusion is None or truncation is None or line is None:
-            attrs = _attributes(label, pseudo, clip, r, occlusion, truncation, sid, line)
-        # the usual row of a line format, its attributes in the same key order as _attributes'
-        elif clip:
-            attrs = ({"source_class": label, "clipped": True, "occlusion": occlusion, "truncation": truncation,
-                      "source_line": line} if r is None else
-                     {"source_class": label, "clipped": True, "ignore_reason": r, "occlusion": occlusion,
-                      "truncation": truncation, "source_line": line})
-        elif r is None:
-            attrs = {"source_class": label, "occlusion": occlusion, "truncation": truncation, "source_line": line}
-        else:
-            attrs = {"source_class": label, "ignore_reason": r, "occlusion": occlusion, "truncation": truncation,
-                     "source_line": line}
-        ann: dict[str, Any] = {"id": j + 1, "image_id": image_id, "category_id": 1, "bbox": [bx, by, bwk, bhk],
-                               "area": a, "iscrowd": 0 if r is None else 1, "attributes": attrs}
-        kp = kps[j]
-        if kp is not None:
-            ann["keypoints"] = kp
-            ann["num_keypoints"] = kp_counts[j]
-        out.append(ann)
+    labels, pseudo, sids = _gather(cols.labels, rows), _gather(cols.pseudo, rows), _gather(cols.source_ids, rows)
+    occlusion, truncation = _gather(cols.fields["occlusion"], rows), _gather(cols.fields["truncation"], rows)
+    lines, reasons, clips = _gather(cols.lines, rows), reason[rows].tolist(), clipped[rows].tolist()
+    # attributes: the usual row of a line format (no pseudo box, no id; occlusion, truncation and a
+    # line given; neither clipped nor don't-care) in one literal, every other row by _attributes;
+    # the same keys in the same order either way
+    attributes = [
+        {"source_class": label, "occlusion": occ, "truncation": trunc, "source_line": line}
+        if not (ps or clip) and r is None and sid is None and occ is not None and trunc is not None and line is not None
+        else _attributes(label, ps, clip, r, occ, trunc, sid, line)
+        for label, ps, clip, r, occ, trunc, sid, line in zip(labels, pseudo, clips, reasons, occlusion, truncation,
+                                                            sids, lines)]
+    out = [{"id": j, "image_id": image_id, "category_id": 1, "bbox": [bx, by, bwk, bhk], "area": a,
+            "iscrowd": 0 if r is None else 1, "attributes": attrs}
+           for j, image_id, bx, by, bwk, bhk, a, r, attrs in zip(count(1), (img[rows] + 1).tolist(), x0, y0, cwk, chk,
+                                                                 area, reasons, attributes)]
+    for j in kp_rows:
+        out[j]["keypoints"] = kps[j]
+        out[j]["num_keypoints"] = kp_counts[j]
     return out
 
 
