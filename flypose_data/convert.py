@@ -220,9 +220,6 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
 
         shown = tqdm(names, desc=card.name, unit="img", leave=False)
     root_s = str(root)
-    # the card's per-image constants, once: its regex is compiled on each look-up
-    source_name, modality = card.name, card.modality
-    has_metadata = card.filename_regex is not None or bool(card.data.get("metadata", {}).get("fields"))
     for name in shown:
         image = by_name[name]
         # a string, not root / name: a Path per image is most of this loop's own time (the names
@@ -255,14 +252,13 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
                 _drop_all(ledger, image, reason)
                 continue
             w, h = size
-        attrs: dict[str, Any] = {"source": source_name, "split": layout.split, "modality": modality,
+        attrs: dict[str, Any] = {"source": card.name, "split": layout.split, "modality": card.modality,
                                  "original_file": name}
         if image.source_id is not None:
             attrs["original_id"] = image.source_id
         if image.annotation_file:
             attrs["annotation_file"] = image.annotation_file
-        if has_metadata:
-            attrs.update(_metadata(card, image))
+        attrs.update(_metadata(card, image))
         images_out.append({"id": len(images_out) + 1, "file_name": name, "width": w, "height": h,
                            "attributes": attrs})
         kept_images.append(image)
@@ -354,7 +350,7 @@ class _Columns:
 def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple[int, int]],
                  ledger: Ledger, point_box_size: float | None) -> list[dict[str, Any]]:
     """Classify, clip and account for every object of the kept images, column by column; the
-    records are made in one pass over columns gathered for the kept rows."""
+    records are made from columns gathered for the kept rows."""
     rules = card.data.get("ignore_when", [])
     cols = _Columns({"iscrowd", "occlusion", "truncation", *(r["field"] for r in rules)})
     for k, image in enumerate(images):

@@ -481,8 +481,7 @@ def _load_gt(gt: dict, iou_type: str, k: int, source: str = "ground truth") -> _
     gt_kp = None
     if iou_type == "keypoints":
         none = [0] * 3 * k
-        gt_kp = np.fromiter(itertools.chain.from_iterable(kp if kp else none for kp in kp_lists), np.float64,
-                            n * 3 * k).reshape(n, k, 3)
+        gt_kp = _keypoint_matrix([kp if kp else none for kp in kp_lists], k)
     return _Loaded(
         coco_gt=coco_gt, coco_dt=None, images=gt["images"], gt_ids=gt_ids,
         gt_image=np.fromiter(map(itemgetter("image_id"), anns), np.int64, n),
@@ -520,7 +519,7 @@ def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int, ca
     if results:
         with contextlib.redirect_stdout(io.StringIO()):
             loaded.coco_dt = loaded.coco_gt.loadRes(results)
-    loaded.dt_kp = _keypoint_matrix(results, k) if iou_type == "keypoints" else None
+    loaded.dt_kp = _keypoint_matrix([r["keypoints"] for r in results], k) if iou_type == "keypoints" else None
     if loaded.reference_engine:
         loaded.dt_list = results
 
@@ -648,9 +647,9 @@ def stat_names(iou_type: str, max_dets: list[int]) -> list[str]:
     return list(KPT_NAMES)
 
 
-def _keypoint_matrix(records: list[dict], k: int) -> np.ndarray:
-    return np.fromiter(itertools.chain.from_iterable(r["keypoints"] for r in records), np.float64,
-                       len(records) * 3 * k).reshape(len(records), k, 3)
+def _keypoint_matrix(lists: list[list], k: int) -> np.ndarray:
+    """[n, k, 3] float64 from n flat keypoint lists of 3k numbers each."""
+    return np.fromiter(itertools.chain.from_iterable(lists), np.float64, len(lists) * 3 * k).reshape(len(lists), k, 3)
 
 
 def _per_keypoint(matches: dict[int, int], loaded: _Loaded, sigmas: list[float]) -> dict:

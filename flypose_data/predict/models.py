@@ -198,13 +198,12 @@ class PoseModel:
         """How far the pose of each box moves when its crop is mirrored: the mean distance of the 17
         points decoded from the plain and from the flipped-back heatmaps, over the box diagonal
         (0: the model agrees with itself; the review queue's flip-test uncertainty)."""
-        from ..train.pose import _warp, crop_matrix, decode_heatmaps, flip_back, normalise, to_image
+        from ..train.pose import decode_heatmaps, flip_back, to_image
 
         boxes_xywh = np.asarray(boxes_xywh, np.float64).reshape(-1, 4)
         if not len(boxes_xywh):
             return np.zeros(0)
-        matrices = [crop_matrix(b, self.padding) for b in boxes_xywh]
-        x = np.stack([normalise(_warp(frame_bgr, m)[:, :, ::-1]) for m in matrices]).astype(np.float32)
+        x, matrices = self.crops(frame_bgr, boxes_xywh)
         out = np.zeros(len(x))
         for i in range(0, len(x), self.batch):
             chunk = x[i:i + self.batch]
