@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import glob
 import math
 import os
@@ -52,13 +53,29 @@ def _first_existing(patterns: list[str], source: Path, split: str, want_files: b
     kind = os.path.isfile if want_files else os.path.isdir
     for pattern in patterns:
         pat = pattern.format(split=split)
-        # in Path order (component by component) from the strings: comparing Paths is slow. The
-        # hits share their literal components, so the split equals Path.parts where they differ
-        found = [p for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if kind(p)]
-        hits = [Path(p) for p in sorted(found, key=lambda p: p.split(os.sep))]
+        folder, name = os.path.split(pat)
+        if want_files and glob.has_magic(name) and not glob.has_magic(folder):
+            hits = _files_in(source / folder, name)
+        else:
+            # in Path order (component by component) from the strings: comparing Paths is slow. The
+            # hits share their literal components, so the split equals Path.parts where they differ
+            found = [p for p in glob.glob(os.path.join(glob.escape(str(source)), pat)) if kind(p)]
+            hits = [Path(p) for p in sorted(found, key=lambda p: p.split(os.sep))]
         if hits:
             return pat, hits if want_files else hits[:1]
     return patterns[0].format(split=split), []
+
+
+def _files_in(folder: Path, name: str) -> list[Path]:
+    """The files in one folder whose names match the glob `name`, sorted, as glob.glob finds them
+    (hidden names only for a pattern that starts with a dot). The folder's entry types say which
+    are files: a stat per file is most of the time of a glob over thousands of label files."""
+    try:
+        with os.scandir(folder) as it:
+            entries = {e.name: e for e in it if name.startswith(".") or not e.name.startswith(".")}
+    except OSError:  # no such folder, or not one: no matches, as for glob
+        return []
+    return [folder / n for n in sorted(fnmatch.filter(entries, name)) if entries[n].is_file()]
 
 
 def split_in_name(card: DatasetCard, source: str | Path) -> str | None:
@@ -304,10 +321,11 @@ def _point_box(point: tuple[float, float], size: float | None) -> tuple[float, f
 
 
 class _Columns:
-    """Every object of a split as columns, in image order then source order. Each image's objects
-    and table are kept as they come (a segment) and every column is joined once at the end: a
-    split has a table per label file, thousands of them, and extending eight lists per file was
-    most of this step's time."""
+    """Every object of a split as numpy columns, in image order then source order. Each image's
+    objects and table are kept as they come (a segment) and every column is joined once at the
+    end: a split has a table per label file, thousands of them. A table's columns stay numpy
+    arrays (its integer fields int64) from the reader to the records; objects' values are Python
+    objects in object arrays. A column no object has is None."""
 
     def __init__(self, field_names: set[str]):
         self.field_names = sorted(field_names)
@@ -332,19 +350,52 @@ class _Columns:
         self._segments.append((k, len(t), t.labels, boxes, t.lines, None, None, None, t.fields))
 
     def join(self) -> None:
-        """The columns: image, labels, lines, source_ids, pseudo, keypoints (lists), fields (a
-        list per name) and boxes (n x 4)."""
+        """The columns: image (int64), labels, lines, source_ids, fields (one per name; each an
+        array or None), pseudo (bool), keypoints (a list, its values are lists; None where no
+        object has keypoints) and boxes (n x 4)."""
         segs = self._segments
-
-        def column(i: int, missing=None) -> list:
-            return list(chain.from_iterable(s[i] if s[i] is not None else repeat(missing, s[1]) for s in segs))
-
-        self.image = list(chain.from_iterable(repeat(s[0], s[1]) for s in segs))
-        self.labels, self.lines = column(2), column(4)
-        self.source_ids, self.pseudo, self.keypoints = column(5), column(6, False), column(7)
-        self.fields = {key: list(chain.from_iterable(s[8].get(key) or repeat(None, s[1]) for s in segs))
+        counts = [s[1] for s in segs]
+        self.n = sum(counts)
+        self.image = np.repeat(np.array([s[0] for s in segs], np.int64), counts)
+        self.labels, self.lines, self.source_ids = (_joined([s[i] for s in segs], counts) for i in (2, 4, 5))
+        self.fields = {key: _joined([s[8].get(key) if s[8] is not None else None for s in segs], counts)
                        for key in self.field_names}
+        if any(s[6] is not None for s in segs):
+            self.pseudo = np.concatenate([np.asarray(s[6], bool) if s[6] is not None else np.zeros(s[1], bool)
+                                          for s in segs])
+        else:
+            self.pseudo = np.zeros(self.n, bool)
+        self.keypoints = (list(chain.from_iterable(s[7] if s[7] is not None else repeat(None, s[1]) for s in segs))
+                          if any(s[7] is not None for s in segs) else None)
         self.boxes = np.concatenate([s[3] for s in segs]) if segs else np.zeros((0, 4))
+
+
+def _joined(parts: list, counts: list[int]) -> np.ndarray | None:
+    """One column from its segments (lists, arrays or None for a segment without it): None when
+    no segment has it, the arrays' own dtype when every segment is an array, else an object array
+    of Python values (None for the missing)."""
+    if all(p is None for p in parts):
+        return None
+    if all(type(p) is np.ndarray for p in parts):
+        return np.concatenate(parts)
+    values = chain.from_iterable(p.tolist() if type(p) is np.ndarray else repeat(None, c) if p is None else p
+                                 for p, c in zip(parts, counts))
+    return np.fromiter(values, object, sum(counts))
+
+
+def _take(column: np.ndarray | None, rows: np.ndarray) -> list:
+    """A column's Python values at `rows` (None for a column no object has)."""
+    return [None] * len(rows) if column is None else column[rows].tolist()
+
+
+def _equals(column: np.ndarray | None, value: Any) -> np.ndarray | bool:
+    """Element-wise `v == value` with Python's meaning (None equals nothing). An integer column
+    meets an int or bool in numpy, exactly; anything else goes element by element, in C."""
+    if column is None:
+        return False
+    if column.dtype.kind in "iu" and type(value) in (int, bool):
+        return column == value
+    return column.astype(object, copy=False) == value
 
 
 def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple[int, int]],
@@ -358,45 +409,48 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
         if image.table is not None:
             cols.add_table(k, image.table)
     cols.join()
-    n = len(cols.labels)
+    n = cols.n
     if n == 0:
         return []
-    img = np.asarray(cols.image, np.int64)
+    img = cols.image
     wh = np.asarray(sizes, np.float64)
     iw, ih = wh[img, 0], wh[img, 1]
-    x, y, bw, bh = cols.boxes.T
-    normalised = np.asarray([im.normalised for im in images], bool)[img]
-    x, bw = np.where(normalised, x * iw, x), np.where(normalised, bw * iw, bw)
-    y, bh = np.where(normalised, y * ih, y), np.where(normalised, bh * ih, bh)
+    boxes = cols.boxes
+    normalised = np.asarray([im.normalised for im in images], bool)
+    if normalised.any():
+        normalised = normalised[img]
+        x, y, bw, bh = boxes.T
+        x, bw = np.where(normalised, x * iw, x), np.where(normalised, bw * iw, bw)
+        y, bh = np.where(normalised, y * ih, y), np.where(normalised, bh * ih, bh)
+        boxes = np.stack([x, y, bw, bh], axis=1)
+    x, y, bw, bh = boxes.T
 
     kind = {label: 1 for label in card.person_labels} | {label: 2 for label in card.ignore_labels}
     cls = np.fromiter(map(kind.get, cols.labels, repeat(0)), np.int8, n)
-    box, clipped = clip_xywh(np.stack([x, y, bw, bh], axis=1), iw, ih)
+    box, clipped = clip_xywh(boxes, iw, ih)
     cw, ch = box[:, 2], box[:, 3]
     degenerate = (cls > 0) & ((cw < 1) | (ch < 1))
 
     # Don't-care reason, first match wins: the class, the source's iscrowd, then the card's rules.
     reason = np.full(n, None, object)
     for rule in rules:
-        if all(v is None for v in cols.fields[rule["field"]]):
+        col = cols.fields[rule["field"]]
+        if col is None or (col.dtype == object and all(v is None for v in col)):
             ledger.warnings.append(f"card {card.name!r}: ignore rule on field {rule['field']!r} never applies: "
                                    f"no object of this split has that field (check the field name in the card)")
     for rule in reversed(rules):
-        # element-wise Python ==, in C: None never equals a rule's value
-        hit = np.asarray(cols.fields[rule["field"]], object) == rule["equals"]
-        reason[hit] = f"{rule['field']}={rule['equals']}"
-    reason[np.asarray(cols.fields["iscrowd"], object) == 1] = "iscrowd"  # 1 or True
+        reason[_equals(cols.fields[rule["field"]], rule["equals"])] = f"{rule['field']}={rule['equals']}"
+    reason[_equals(cols.fields["iscrowd"], 1)] = "iscrowd"  # 1 or True
     ignore_class = np.flatnonzero(cls == 2)
     if len(ignore_class):
-        reason[ignore_class] = [f"class:{label}" for label in _gather(cols.labels, ignore_class.tolist())]
+        reason[ignore_class] = [f"class:{label}" for label in cols.labels[ignore_class].tolist()]
     keep = (cls > 0) & ~degenerate
 
-    where = [im.annotation_file or im.file_name for im in images]
+    where = np.fromiter((im.annotation_file or im.file_name for im in images), object, len(images))
 
     def entries(reason: str, rows: np.ndarray, details: list[str]) -> list[dict[str, Any]]:
-        rows_l = rows.tolist()
-        files = _gather(where, _gather(cols.image, rows_l))
-        lines, ids = _gather(cols.lines, rows_l), _gather(cols.source_ids, rows_l)
+        files = where[img[rows]].tolist()
+        lines, ids = _take(cols.lines, rows), _take(cols.source_ids, rows)
         if None not in lines and ids.count(None) == len(ids):  # a line for each, no ids: the usual case
             return [{"file": f, "reason": reason, "detail": d, "line": ln}
                     for f, d, ln in zip(files, details, lines)]
@@ -411,41 +465,50 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
         return out
 
     other = np.flatnonzero(cls == 0)
-    ledger.drop_many("non_person_class", entries("non_person_class", other, _gather(cols.labels, other.tolist())))
+    ledger.drop_many("non_person_class", entries("non_person_class", other, cols.labels[other].tolist()))
     bad = np.flatnonzero(degenerate)
     ledger.drop_many("degenerate_box", entries("degenerate_box", bad, [
         f"box [{x[i]:g}, {y[i]:g}, {bw[i]:g}, {bh[i]:g}] is under 1 px after clipping to {int(iw[i])}x{int(ih[i])}"
         for i in bad.tolist()]))
-    n_ignored = int((keep & (reason != None)).sum())  # noqa: E711 (element-wise)
+    dont_care = keep & (reason != None)  # noqa: E711 (element-wise)
+    n_ignored = int(dont_care.sum())
     ledger.keep(int(keep.sum()) - n_ignored)
     ledger.ignore(n_ignored)
 
-    rows = np.flatnonzero(keep).tolist()
-    kps = _gather(cols.keypoints, rows)
+    rows = np.flatnonzero(keep)
+    kps = _gather(cols.keypoints, rows.tolist()) if cols.keypoints is not None else []
     kp_rows = [j for j, kp in enumerate(kps) if kp is not None]
     kp_counts = dict(zip(kp_rows, num_keypoints([kps[j] for j in kp_rows]).tolist())) if kp_rows else {}
-    x0, y0, cwk, chk = box[rows].T.tolist()
-    area = (cw * ch)[rows].tolist()
-    labels, pseudo, sids = _gather(cols.labels, rows), _gather(cols.pseudo, rows), _gather(cols.source_ids, rows)
-    occlusion, truncation = _gather(cols.fields["occlusion"], rows), _gather(cols.fields["truncation"], rows)
-    lines, reasons, clips = _gather(cols.lines, rows), reason[rows].tolist(), clipped[rows].tolist()
+    labels, sids, lines = cols.labels[rows].tolist(), _take(cols.source_ids, rows), _take(cols.lines, rows)
+    occ_col, trunc_col = cols.fields["occlusion"], cols.fields["truncation"]
+    occlusion, truncation = _take(occ_col, rows), _take(trunc_col, rows)
+    pseudo, clips, reasons = cols.pseudo[rows].tolist(), clipped[rows].tolist(), reason[rows].tolist()
     # attributes: the usual row of a line format (no pseudo box, no id; occlusion, truncation and a
     # line given; neither clipped nor don't-care) in one literal, every other row by _attributes;
     # the same keys in the same order either way
-    attributes = [
-        {"source_class": label, "occlusion": occ, "truncation": trunc, "source_line": line}
-        if not (ps or clip) and r is None and sid is None and occ is not None and trunc is not None and line is not None
-        else _attributes(label, ps, clip, r, occ, trunc, sid, line)
-        for label, ps, clip, r, occ, trunc, sid, line in zip(labels, pseudo, clips, reasons, occlusion, truncation,
-                                                            sids, lines)]
-    out = [{"id": j, "image_id": image_id, "category_id": 1, "bbox": [bx, by, bwk, bhk], "area": a,
-            "iscrowd": 0 if r is None else 1, "attributes": attrs}
-           for j, image_id, bx, by, bwk, bhk, a, r, attrs in zip(count(1), (img[rows] + 1).tolist(), x0, y0, cwk, chk,
-                                                                 area, reasons, attributes)]
+    usual = (~(cols.pseudo | clipped | (reason != None)) & _given(cols.source_ids, False)  # noqa: E711
+             & _given(occ_col) & _given(trunc_col) & _given(cols.lines))[rows].tolist()
+    out = [{"id": j, "image_id": image_id, "category_id": 1, "bbox": bbox, "area": a, "iscrowd": crowd,
+            "attributes": {"source_class": label, "occlusion": occ, "truncation": trunc, "source_line": line}
+            if u else _attributes(label, ps, clip, r, occ, trunc, sid, line)}
+           for j, image_id, bbox, a, crowd, u, label, ps, clip, r, occ, trunc, sid, line in zip(
+               count(1), (img[rows] + 1).tolist(), box[rows].tolist(), (cw * ch)[rows].tolist(),
+               dont_care[rows].astype(np.int64).tolist(), usual, labels, pseudo, clips, reasons, occlusion,
+               truncation, sids, lines)]
     for j in kp_rows:
         out[j]["keypoints"] = kps[j]
         out[j]["num_keypoints"] = kp_counts[j]
     return out
+
+
+def _given(column: np.ndarray | None, present: bool = True) -> np.ndarray | bool:
+    """Where a column holds a value (`present`), or holds none (not `present`)."""
+    if column is None:
+        return not present
+    if column.dtype != object:
+        return present
+    given = column != None  # noqa: E711 (element-wise)
+    return given if present else ~given
 
 
 def _attributes(label: str, pseudo: bool, clip: bool, r: str | None, occlusion: Any, truncation: Any,

@@ -24,12 +24,13 @@ class SourceObject:
 
 @dataclass(slots=True)
 class ObjectTable:
-    """Many objects at once, as columns: what fast readers of line formats hand over."""
+    """Many objects at once, as numpy columns: what fast readers of line formats hand over. The
+    columns may be views into one array of a whole split (no copy per file)."""
 
-    labels: list[str]
+    labels: np.ndarray               # (n,) object array of the source's label strings
     boxes: np.ndarray                # (n, 4) xywh, pixels (or fractions when the image is normalised)
-    lines: list[int]                 # 1-based line of each object
-    fields: dict[str, list] = field(default_factory=dict)
+    lines: np.ndarray                # (n,) int64, 1-based line of each object
+    fields: dict[str, np.ndarray] = field(default_factory=dict)  # (n,) each; ints stay int64
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -53,7 +54,7 @@ class SourceImage:
         """(line, source_id) of every object, table rows included."""
         out = [(o.line, o.source_id) for o in self.objects]
         if self.table is not None:
-            out += [(ln, None) for ln in self.table.lines]
+            out += [(ln, None) for ln in self.table.lines.tolist()]
         return out
 
     def count(self) -> int:

@@ -163,3 +163,30 @@ def test_generic_coco_voc_yolo(tmp_path):
     r = convert(generic_card("yolo", ["3"]), tmp_path / "y", split="all")
     assert [a["bbox"] for a in r.coco["annotations"]] == [pytest.approx([80, 30, 40, 40])]
     assert r.ledger.dropped_by_reason == {"non_person_class": 1}
+
+
+@pytest.mark.parametrize("pattern", ["labels/*.txt", "labels/.*", "labels/[ab]*.txt", "labels/*", "*.txt",
+                                     "labels/**", "missing/*.txt", "file.txt/*.txt"])
+def test_annotation_files_found_as_glob_finds_them(tmp_path, pattern):
+    """The one-folder scan that replaces glob (and a stat per file) finds what glob and isfile do,
+    in the same order: hidden names only for a dotted pattern, folders and broken links left out,
+    links to files kept."""
+    import glob
+    import os
+
+    from flypose_data.convert import _first_existing
+
+    labels = tmp_path / "labels"
+    labels.mkdir()
+    for name in ["b.txt", "a.txt", ".hidden.txt", "c.TXT", "10.txt", "2.txt", "x.json"]:
+        (labels / name).write_text("1")
+    (labels / "dir.txt").mkdir()
+    (labels / "link.txt").symlink_to(labels / "a.txt")
+    (labels / "broken.txt").symlink_to(labels / "nowhere.txt")
+    (tmp_path / "file.txt").write_text("1")
+    (tmp_path / "top.txt").write_text("1")
+    expected = sorted((p for p in glob.glob(os.path.join(str(tmp_path), pattern)) if os.path.isfile(p)),
+                      key=lambda p: p.split(os.sep))
+    _, found = _first_existing([pattern], tmp_path, "train", want_files=True)
+    assert [str(p) for p in found] == expected
+    assert expected or pattern in ("missing/*.txt", "file.txt/*.txt")

@@ -66,6 +66,37 @@ def test_clip_property(x, y, w, h, iw, ih):
             assert cx + cw <= iw * (1 + 1e-12) + e and cy + ch <= ih * (1 + 1e-12) + e
 
 
+def _clip_every_box(boxes, width, height):
+    """clip_xywh as it was, every box recomputed and selected with np.where: the reference for the
+    version that recomputes only the boxes that cross an edge."""
+    b = np.asarray(boxes, np.float64).reshape(-1, 4)
+    x, y, w, h = b.T
+    iw = np.broadcast_to(np.asarray(width, np.float64), x.shape)
+    ih = np.broadcast_to(np.asarray(height, np.float64), x.shape)
+    x1, y1 = x + w, y + h
+    cross_x = (x < -g.EDGE_ROUNDING) | (x1 > iw + g.EDGE_ROUNDING)
+    cross_y = (y < -g.EDGE_ROUNDING) | (y1 > ih + g.EDGE_ROUNDING)
+    x0c, y0c = np.clip(x, 0.0, iw), np.clip(y, 0.0, ih)
+    nx, ny = np.where(cross_x, x0c, x), np.where(cross_y, y0c, y)
+    nw = np.where(cross_x, np.clip(x1, 0.0, iw) - x0c, w)
+    nh = np.where(cross_y, np.clip(y1, 0.0, ih) - y0c, h)
+    return np.stack([nx, ny, nw, nh], axis=1), (nx != x) | (ny != y) | (nw != w) | (nh != h)
+
+
+@settings(max_examples=200, deadline=None)
+@given(boxes=st.lists(st.tuples(finite | st.just(float("nan")), finite, side, side), min_size=0, max_size=30),
+       sizes=st.lists(st.tuples(image_side, image_side), min_size=1, max_size=30), per_box=st.booleans())
+def test_clip_equals_clipping_every_box(boxes, sizes, per_box):
+    if per_box:
+        iw = np.array([sizes[i % len(sizes)][0] for i in range(len(boxes))], np.float64)
+        ih = np.array([sizes[i % len(sizes)][1] for i in range(len(boxes))], np.float64)
+    else:
+        iw, ih = sizes[0]
+    out, changed = g.clip_xywh(np.asarray(boxes, np.float64).reshape(-1, 4), iw, ih)
+    want_out, want_changed = _clip_every_box(boxes, iw, ih)
+    assert np.array_equal(out, want_out, equal_nan=True) and np.array_equal(changed, want_changed)
+
+
 def test_clip_table():
     # box, image, expected box, marked
     table = [

@@ -69,21 +69,19 @@ def clip_xywh(boxes: Sequence | np.ndarray, width, height) -> tuple[np.ndarray, 
     wholly outside comes out with a zero side; callers decide what a degenerate box means.
     """
     b = as_boxes(boxes)
-    x, y, w, h = b.T
-    iw = np.broadcast_to(np.asarray(width, np.float64), x.shape)
-    ih = np.broadcast_to(np.asarray(height, np.float64), x.shape)
-    x1, y1 = x + w, y + h
-    # an edge within float rounding of the border (y + h == 720 up to the last bit, from normalised
-    # YOLO values) is on it, not across it: such a box is left as it is and not marked
-    cross_x = (x < -EDGE_ROUNDING) | (x1 > iw + EDGE_ROUNDING)
-    cross_y = (y < -EDGE_ROUNDING) | (y1 > ih + EDGE_ROUNDING)
-    x0c, y0c = np.clip(x, 0.0, iw), np.clip(y, 0.0, ih)
-    nx = np.where(cross_x, x0c, x)
-    ny = np.where(cross_y, y0c, y)
-    nw = np.where(cross_x, np.clip(x1, 0.0, iw) - x0c, w)
-    nh = np.where(cross_y, np.clip(y1, 0.0, ih) - y0c, h)
-    out = np.stack([nx, ny, nw, nh], axis=1)
-    changed = (nx != x) | (ny != y) | (nw != w) | (nh != h)
+    out = b.copy()
+    for axis, size in ((0, width), (1, height)):
+        start, side = b[:, axis], b[:, axis + 2]
+        limit = np.broadcast_to(np.asarray(size, np.float64), start.shape)
+        end = start + side
+        # an edge within float rounding of the border (y + h == 720 up to the last bit, from normalised
+        # YOLO values) is on it, not across it: such a box is left as it is and not marked
+        cross = np.flatnonzero((start < -EDGE_ROUNDING) | (end > limit + EDGE_ROUNDING))
+        if len(cross):  # only the few that cross are recomputed: clipping every box is most of the time
+            lo = np.clip(start[cross], 0.0, limit[cross])
+            out[cross, axis] = lo
+            out[cross, axis + 2] = np.clip(end[cross], 0.0, limit[cross]) - lo
+    changed = (out != b).any(axis=1)  # NaN != NaN: a NaN box counts as changed, as it always has
     return out, changed
 
 

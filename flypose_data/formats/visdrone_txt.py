@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -78,18 +79,18 @@ def _clean(text: str) -> int:
 _NAMES = np.array([CATEGORIES[c] for c in range(len(CATEGORIES))], object)
 
 
-def _labels(codes: np.ndarray) -> list[str]:
-    """Category names of integer codes, one numpy gather for the known ones."""
+def _labels(codes: np.ndarray) -> np.ndarray:
+    """Category names of integer codes (an object array), one numpy gather for the known ones."""
     known = (codes >= 0) & (codes < len(_NAMES))
     names = _NAMES[np.where(known, codes, 0)]
     for i in np.flatnonzero(~known).tolist():
         names[i] = f"unknown:{codes[i]}"
-    return names.tolist()
+    return names
 
 
 def _tables(block: np.ndarray, files: list[str], counts: list[int], ledger: Ledger) -> list[ObjectTable | None]:
-    """Per-file columns from one parsed block; None for a file that needs the line-by-line path
-    (a NaN, an infinite, fractional or huge flag)."""
+    """Per-file columns from one parsed block, as views into it; None for a file that needs the
+    line-by-line path (a NaN, an infinite, fractional or huge flag)."""
     # a flag past int64 too: its cast would be a meaningless integer (the line parser names it)
     flags = block[:, 4:]
     bad_row = ~np.isfinite(block).all(1) | (flags != np.round(flags)).any(1) | (np.abs(flags) >= 2.0**63).any(1)
@@ -101,60 +102,71 @@ def _tables(block: np.ndarray, files: list[str], counts: list[int], ledger: Ledg
     # meaningless, and numpy's RuntimeWarning about it would only be noise on the terminal
     with np.errstate(invalid="ignore", over="ignore"):
         ints = np.nan_to_num(block[:, 4:]).astype(np.int64)
-    labels = _labels(ints[:, 1])
-    score, trunc, occl = ints[:, 0].tolist(), ints[:, 2].tolist(), ints[:, 3].tolist()
-    line_list = lines.tolist()
+    labels, boxes = _labels(ints[:, 1]), block[:, :4]
+    score, trunc, occl = ints[:, 0], ints[:, 2], ints[:, 3]
     out: list[ObjectTable | None] = []
     for name, a, n, bad, neg in zip(files, starts.tolist(), counts, per_file(bad_row).tolist(),
                                     per_file(negative).tolist()):
-        b = a + n
         if bad:
             out.append(None)
             continue
+        rows: slice | np.ndarray = slice(a, a + n)
         if neg:
-            for i in range(a, b):
-                if negative[i]:
-                    ledger.drop(name, "negative_size", line=line_list[i],
-                                detail=f"w={block[i, 2]:g} h={block[i, 3]:g}")
-            idx = [i for i in range(a, b) if not negative[i]]
-            out.append(ObjectTable(labels=[labels[i] for i in idx], boxes=block[idx, :4],
-                                   lines=[line_list[i] for i in idx],
-                                   fields={"score": [score[i] for i in idx], "truncation": [trunc[i] for i in idx],
-                                           "occlusion": [occl[i] for i in idx]}))
-            continue
-        out.append(ObjectTable(labels=labels[a:b], boxes=block[a:b, :4], lines=line_list[a:b],
-                               fields={"score": score[a:b], "truncation": trunc[a:b], "occlusion": occl[a:b]}))
+            for i in (np.flatnonzero(negative[rows]) + a).tolist():
+                ledger.drop(name, "negative_size", line=int(lines[i]), detail=f"w={block[i, 2]:g} h={block[i, 3]:g}")
+            rows = np.flatnonzero(~negative[rows]) + a
+        out.append(ObjectTable(labels=labels[rows], boxes=boxes[rows], lines=lines[rows],
+                               fields={"score": score[rows], "truncation": trunc[rows], "occlusion": occl[rows]}))
     return out
 
 
-_INTEGER_BYTES = b"0123456789,\n+-"
 _DIGITS_TO_ZERO = bytes.maketrans(b"123456789", b"000000000")
+_ROW = b",,,,,,,\n"  # what is left of a row of eight integers without its digits and signs
 
 
-def _int64_text(text: str) -> bool:
-    """Only integers that fit int64 (no other character, never 19 digits in a row: int64 holds
-    every 18-digit number) and no "-0". Bytes translations, not a regex: a scan of the 7 MB of a
-    VisDrone split's labels takes milliseconds instead of a third of a second."""
-    if "-0" in text or not text.isascii():
-        return False
-    raw = text.encode("ascii")
-    return not raw.translate(None, _INTEGER_BYTES) and raw.translate(_DIGITS_TO_ZERO).find(b"0" * 19) < 0
+def _integer_block(text: str, rows: int) -> np.ndarray | None:
+    """`rows` lines of eight integers that fit int64 as a rows x 8 int64 array, else None.
 
-
-def _parse_block(text: str) -> np.ndarray | None:
-    """Comma-separated rows as float64, or None when numpy refuses the text. VisDrone's fields are
-    integers, and numpy's integer parser is about 4x its float parser, so a text of integers that
-    fit int64 goes to it. Anything else goes to the float parser: the integer parser reads a float
-    token (1e400) or an overflowing one through a float and casts it to a meaningless integer,
-    with only a DeprecationWarning. A "-0" goes to the float parser too, which keeps its sign as
-    float() does."""
-    integers = _int64_text(text)
-    try:
-        block = np.loadtxt(io.StringIO(text), delimiter=",", dtype=np.int64 if integers else np.float64, ndmin=2,
-                           comments=None)
-    except ValueError:
+    numpy's separator parser reads them in one pass, about twice as fast as loadtxt's integer
+    parser, but it checks less, so the text is checked first, with bytes operations that take
+    milliseconds for a split's 7 MB: eight fields on every line, nothing but digits and signs in
+    them, a digit after every sign and no "-0" (the float parser keeps its sign, as float() does).
+    An empty field or a sign inside a number is refused by the parser itself (its warning is an
+    error here). A number past int64 comes back clamped to its limits (C's strtoll), so any value
+    of 10**18 or more (in size) is refused: such text goes to the float parser, as it did."""
+    if not text.isascii():
         return None
-    return block.astype(np.float64, copy=False)
+    raw = text.encode("ascii")
+    if raw.translate(None, b"0123456789+-") != _ROW * (rows - 1) + _ROW[:-1] or b"-0" in raw:
+        return None
+    if b"-" in raw or b"+" in raw:
+        zeros = raw.translate(_DIGITS_TO_ZERO)
+        if zeros.count(b"-0") + zeros.count(b"+0") != zeros.count(b"-") + zeros.count(b"+"):
+            return None  # a bare sign, which the parser would read as 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # "could not be read to its end"
+        try:
+            values = np.fromstring(raw.replace(b"\n", b","), np.int64, sep=",")
+        except (DeprecationWarning, ValueError):
+            return None
+    if values.size != rows * 8 or ((values >= 10**18) | (values <= -10**18)).any():
+        return None
+    return values.reshape(rows, 8)
+
+
+def _parse_block(text: str, rows: int) -> np.ndarray | None:
+    """`rows` comma-separated rows as float64, or None when numpy refuses the text or finds
+    other than eight fields on a line. VisDrone's fields are integers, and numpy's integer
+    parsers are several times its float parser, so a text of integers that fit int64 goes to one
+    (_integer_block). Anything else goes to the float parser: an integer parser reads a float
+    token (1e400) or an overflowing one through a float and casts it to a meaningless integer."""
+    block = _integer_block(text, rows) if rows else None
+    if block is None:
+        try:
+            block = np.loadtxt(io.StringIO(text), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+        except ValueError:
+            return None
+    return block.astype(np.float64, copy=False) if block.shape == (rows, 8) else None
 
 
 def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[SourceImage]:
@@ -167,8 +179,8 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
     tables: dict[int, ObjectTable | None] = {}
     clean = [i for i, r in enumerate(rows) if r]
     if clean:
-        block = _parse_block("\n".join(texts[i].rstrip("\n") for i in clean))
-        if block is not None and block.shape == (sum(rows[i] for i in clean), 8):
+        block = _parse_block("\n".join(texts[i].rstrip("\n") for i in clean), sum(rows[i] for i in clean))
+        if block is not None:
             found = _tables(block, [files[i].name for i in clean], [rows[i] for i in clean], ledger)
             tables = dict(zip(clean, found))
     for i, ann_path in enumerate(files):
