@@ -23,13 +23,21 @@ def gc_paused() -> Iterator[None]:
     them all many times (measured: half the time of a 1.5M-annotation build), and they hold no
     cycles. Scoped: the GC is enabled again on leaving, error or not, if it was on before (nested
     uses leave it to the outermost). The GC switch is process-wide, so this is not thread-safe:
-    another thread's pause may end inside this one."""
+    another thread's pause may end inside this one.
+
+    On leaving, what the pause made goes straight to the oldest generation (gc.freeze, then
+    gc.unfreeze, which moves the frozen objects there unscanned): left young, the first
+    collection after the pause would scan every one of them at once (30 ms for a VisDrone split's
+    conversion, a tenth of its time). Garbage cycles among them are collected by the next full
+    collection instead of the next young one."""
     was_enabled = gc.isenabled()
     gc.disable()
     try:
         yield
     finally:
         if was_enabled:
+            gc.freeze()
+            gc.unfreeze()
             gc.enable()
 
 

@@ -401,6 +401,30 @@ def test_gc_pause_is_scoped_and_restored_on_error():
         gc.enable()
 
 
+def test_gc_pause_leaves_what_it_made_in_the_oldest_generation_and_cycles_collectable():
+    import gc
+    import weakref
+
+    from flypose_data.io import gc_paused
+
+    class Node:
+        pass
+
+    gc.collect()
+    with gc_paused():
+        made = [{"bbox": [i, i, 1, 1]} for i in range(50_000)]
+        cycle = Node()
+        cycle.me = cycle
+        gone = weakref.ref(cycle)
+        del cycle
+    assert gc.get_count()[0] < 1000  # nothing young left for the next collection to scan
+    oldest = {id(o) for o in gc.get_objects(generation=2)}
+    assert id(made) in oldest and id(made[0]) in oldest and id(made[-1]["bbox"]) in oldest
+    assert gone() is not None
+    gc.collect()  # a full collection still finds the cycle made in the pause
+    assert gone() is None
+
+
 def test_umask_is_never_read_and_outputs_get_its_mode(tmp_path, monkeypatch):
     import importlib
 

@@ -88,20 +88,26 @@ def _labels(codes: np.ndarray) -> np.ndarray:
     return names
 
 
-def _tables(block: np.ndarray, files: list[str], counts: list[int], ledger: Ledger) -> list[ObjectTable | None]:
+def _tables(block: np.ndarray, integers: np.ndarray | None, files: list[str], counts: list[int],
+            ledger: Ledger) -> list[ObjectTable | None]:
     """Per-file columns from one parsed block, as views into it; None for a file that needs the
-    line-by-line path (a NaN, an infinite, fractional or huge flag)."""
-    # a flag past int64 too: its cast would be a meaningless integer (the line parser names it)
-    flags = block[:, 4:]
-    bad_row = ~np.isfinite(block).all(1) | (flags != np.round(flags)).any(1) | (np.abs(flags) >= 2.0**63).any(1)
+    line-by-line path (a NaN, an infinite, fractional or huge flag). `integers` is the block as
+    the integer parser read it, if it did: then every field is a small integer already."""
     starts = np.cumsum([0] + counts[:-1]) if counts else np.zeros(0, np.int64)
     lines = np.arange(len(block)) - np.repeat(starts, counts) + 1
+    if integers is not None:
+        bad_row = np.zeros(len(block), bool)
+        ints = integers[:, 4:]
+    else:
+        # a flag past int64 too: its cast would be a meaningless integer (the line parser names it)
+        flags = block[:, 4:]
+        bad_row = ~np.isfinite(block).all(1) | (flags != np.round(flags)).any(1) | (np.abs(flags) >= 2.0**63).any(1)
+        # a huge or non-finite field makes its row bad (the line parser accounts for it); its cast
+        # to int is meaningless, and numpy's RuntimeWarning about it would only be noise
+        with np.errstate(invalid="ignore", over="ignore"):
+            ints = np.nan_to_num(flags).astype(np.int64)
     negative = ((block[:, 2] < 0) | (block[:, 3] < 0)) & ~bad_row
     per_file = (lambda rows: np.add.reduceat(rows, starts) > 0) if counts else (lambda rows: np.zeros(0, bool))
-    # a huge or non-finite field makes its row bad (accounted as a drop above); its cast to int is
-    # meaningless, and numpy's RuntimeWarning about it would only be noise on the terminal
-    with np.errstate(invalid="ignore", over="ignore"):
-        ints = np.nan_to_num(block[:, 4:]).astype(np.int64)
     labels, boxes = _labels(ints[:, 1]), block[:, :4]
     score, trunc, occl = ints[:, 0], ints[:, 2], ints[:, 3]
     out: list[ObjectTable | None] = []
@@ -132,8 +138,9 @@ def _integer_block(text: str, rows: int) -> np.ndarray | None:
     milliseconds for a split's 7 MB: eight fields on every line, nothing but digits and signs in
     them, a digit after every sign and no "-0" (the float parser keeps its sign, as float() does).
     An empty field or a sign inside a number is refused by the parser itself (its warning is an
-    error here). A number past int64 comes back clamped to its limits (C's strtoll), so any value
-    of 10**18 or more (in size) is refused: such text goes to the float parser, as it did."""
+    error here). A number past int64 comes back clamped to its limits (C's strtoll), so values of
+    2**53 or more (in size) are refused: such text goes to the float parser, as it did, and every
+    value read here is exactly a float64 too (the line parser reads through float())."""
     if not text.isascii():
         return None
     raw = text.encode("ascii")
@@ -149,24 +156,26 @@ def _integer_block(text: str, rows: int) -> np.ndarray | None:
             values = np.fromstring(raw.replace(b"\n", b","), np.int64, sep=",")
         except (DeprecationWarning, ValueError):
             return None
-    if values.size != rows * 8 or ((values >= 10**18) | (values <= -10**18)).any():
+    if values.size != rows * 8 or ((values >= 2**53) | (values <= -(2**53))).any():
         return None
     return values.reshape(rows, 8)
 
 
-def _parse_block(text: str, rows: int) -> np.ndarray | None:
-    """`rows` comma-separated rows as float64, or None when numpy refuses the text or finds
-    other than eight fields on a line. VisDrone's fields are integers, and numpy's integer
-    parsers are several times its float parser, so a text of integers that fit int64 goes to one
-    (_integer_block). Anything else goes to the float parser: an integer parser reads a float
-    token (1e400) or an overflowing one through a float and casts it to a meaningless integer."""
-    block = _integer_block(text, rows) if rows else None
-    if block is None:
-        try:
-            block = np.loadtxt(io.StringIO(text), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
-        except ValueError:
-            return None
-    return block.astype(np.float64, copy=False) if block.shape == (rows, 8) else None
+def _parse_block(text: str, rows: int) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """`rows` comma-separated rows as float64 and, where the integer parser read them, as int64;
+    None when numpy refuses the text or finds other than eight fields on a line. VisDrone's
+    fields are integers, and numpy's integer parsers are several times its float parser, so a
+    text of integers that fit int64 goes to one (_integer_block). Anything else goes to the float
+    parser: an integer parser reads a float token (1e400) or an overflowing one through a float
+    and casts it to a meaningless integer."""
+    integers = _integer_block(text, rows) if rows else None
+    if integers is not None:
+        return integers.astype(np.float64), integers
+    try:
+        block = np.loadtxt(io.StringIO(text), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
+    except ValueError:
+        return None
+    return (block, None) if block.shape == (rows, 8) else None
 
 
 def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[SourceImage]:
@@ -179,9 +188,9 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
     tables: dict[int, ObjectTable | None] = {}
     clean = [i for i, r in enumerate(rows) if r]
     if clean:
-        block = _parse_block("\n".join(texts[i].rstrip("\n") for i in clean), sum(rows[i] for i in clean))
-        if block is not None:
-            found = _tables(block, [files[i].name for i in clean], [rows[i] for i in clean], ledger)
+        parsed = _parse_block("\n".join(texts[i].rstrip("\n") for i in clean), sum(rows[i] for i in clean))
+        if parsed is not None:
+            found = _tables(*parsed, [files[i].name for i in clean], [rows[i] for i in clean], ledger)
             tables = dict(zip(clean, found))
     for i, ann_path in enumerate(files):
         rel, stem = ann_path.name, ann_path.stem
