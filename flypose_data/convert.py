@@ -25,7 +25,7 @@ from .formats import get_reader
 from .images import RootGuard, decode_many, header_size, safe_relative
 from .io import gc_paused, read_json, read_text, write_json
 from .ledger import Ledger
-from .source import SourceImage, SourceLayout, SourceObject
+from .source import ObjectTable, SourceImage, SourceLayout, SourceObject, TableRows
 
 __all__ = ["AREA_RULE", "ConversionResult", "convert", "report_path_for", "resolve_layout", "write_result"]
 
@@ -329,7 +329,8 @@ class _Columns:
 
     def __init__(self, field_names: set[str]):
         self.field_names = sorted(field_names)
-        # (image row, count, labels, boxes, lines, source ids, pseudo flags, keypoints, fields);
+        # objects: (image row, count, labels, boxes, lines, source ids, pseudo flags, keypoints,
+        # fields); a table: (image row, count, table), laid out so in join() (_table_segment), with
         # None for the columns a table does not have (no ids, real boxes, no keypoints)
         self._segments: list[tuple] = []
 
@@ -343,11 +344,8 @@ class _Columns:
                                [o.keypoints for o in objects],
                                {key: [o.fields.get(key) for o in objects] for key in self.field_names}))
 
-    def add_table(self, k: int, t) -> None:
-        boxes = t.boxes
-        if not (type(boxes) is np.ndarray and boxes.dtype == np.float64 and boxes.ndim == 2):  # a reader's rows as given
-            boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
-        self._segments.append((k, len(t), t.labels, boxes, t.lines, None, None, None, t.fields))
+    def add_table(self, k: int, t: ObjectTable | TableRows) -> None:
+        self._segments.append((k, len(t), t))  # its columns are taken in join()
 
     def join(self) -> None:
         """The columns: image (int64), labels, lines, source_ids, fields (one per name; each an
@@ -357,6 +355,9 @@ class _Columns:
         counts = [s[1] for s in segs]
         self.n = sum(counts)
         self.image = np.repeat(np.array([s[0] for s in segs], np.int64), counts)
+        if self._join_split_table(segs, counts):
+            return
+        segs = [s if len(s) == 9 else _table_segment(*s) for s in segs]
         self.labels, self.lines, self.source_ids = (_joined([s[i] for s in segs], counts) for i in (2, 4, 5))
         self.fields = {key: _joined([s[8].get(key) if s[8] is not None else None for s in segs], counts)
                        for key in self.field_names}
@@ -368,6 +369,42 @@ class _Columns:
         self.keypoints = (list(chain.from_iterable(s[7] if s[7] is not None else repeat(None, s[1]) for s in segs))
                           if any(s[7] is not None for s in segs) else None)
         self.boxes = np.concatenate([s[3] for s in segs]) if segs else np.zeros((0, 4))
+
+    def _join_split_table(self, segs: list[tuple], counts: list[int]) -> bool:
+        """The columns as one gather from the split's table (or its columns as they are), when
+        every segment is rows of that one table (TableRows); False otherwise."""
+        if not segs or len(segs[0]) != 3 or type(segs[0][2]) is not TableRows:
+            return False
+        whole = segs[0][2].parent
+        if any(len(s) != 3 or type(s[2]) is not TableRows or s[2].parent is not whole for s in segs):
+            return False
+        starts = np.array([s[2].start for s in segs], np.int64)
+        offsets = np.cumsum(counts) - counts
+        if self.n == len(whole) and np.array_equal(starts, offsets):  # all its rows, in order
+            def take(column):
+                return column
+        else:
+            rows = np.repeat(starts - offsets, counts) + np.arange(self.n)
+
+            def take(column):
+                return column[rows]
+        self.labels, self.lines, self.source_ids = take(whole.labels), take(whole.lines), None
+        self.fields = {key: take(whole.fields[key]) if key in whole.fields else None for key in self.field_names}
+        self.pseudo, self.keypoints = np.zeros(self.n, bool), None
+        self.boxes = take(_float_boxes(whole.boxes))
+        return True
+
+
+def _float_boxes(boxes: np.ndarray) -> np.ndarray:
+    """A table's boxes as (n, 4) float64: as they are when they are already (no copy)."""
+    if type(boxes) is np.ndarray and boxes.dtype == np.float64 and boxes.ndim == 2:
+        return boxes
+    return np.asarray(boxes, np.float64).reshape(-1, 4)
+
+
+def _table_segment(k: int, n: int, t: ObjectTable | TableRows) -> tuple:
+    """A table's segment in the layout of an objects' one (see _Columns)."""
+    return (k, n, t.labels, _float_boxes(t.boxes), t.lines, None, None, None, t.fields)
 
 
 def _joined(parts: list, counts: list[int]) -> np.ndarray | None:

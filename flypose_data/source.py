@@ -24,8 +24,7 @@ class SourceObject:
 
 @dataclass(slots=True)
 class ObjectTable:
-    """Many objects at once, as numpy columns: what fast readers of line formats hand over. The
-    columns may be views into one array of a whole split (no copy per file)."""
+    """Many objects at once, as numpy columns: what fast readers of line formats hand over."""
 
     labels: np.ndarray               # (n,) object array of the source's label strings
     boxes: np.ndarray                # (n, 4) xywh, pixels (or fractions when the image is normalised)
@@ -34,6 +33,40 @@ class ObjectTable:
 
     def __len__(self) -> int:
         return len(self.labels)
+
+    def rows(self, start: int, stop: int) -> TableRows:
+        return TableRows(self, start, stop)
+
+
+@dataclass(slots=True)
+class TableRows:
+    """Rows start..stop-1 of an ObjectTable, whose columns it gives as views when asked. A reader
+    that parses a whole split at once hands each image its rows: nothing is made per file, and
+    the converter takes the split's columns as they are when the images' rows are all of them,
+    in order."""
+
+    parent: ObjectTable
+    start: int
+    stop: int
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    @property
+    def labels(self) -> np.ndarray:
+        return self.parent.labels[self.start:self.stop]
+
+    @property
+    def boxes(self) -> np.ndarray:
+        return self.parent.boxes[self.start:self.stop]
+
+    @property
+    def lines(self) -> np.ndarray:
+        return self.parent.lines[self.start:self.stop]
+
+    @property
+    def fields(self) -> dict[str, np.ndarray]:
+        return {key: column[self.start:self.stop] for key, column in self.parent.fields.items()}
 
 
 @dataclass(slots=True)
@@ -48,7 +81,7 @@ class SourceImage:
     source_id: Any = None
     fields: dict[str, Any] = field(default_factory=dict)  # per-image metadata from the source
     normalised: bool = False         # boxes are fractions of the image size (YOLO)
-    table: ObjectTable | None = None  # columnar objects (in addition to `objects`)
+    table: ObjectTable | TableRows | None = None  # columnar objects (in addition to `objects`)
 
     def refs(self) -> list[tuple[int | None, Any]]:
         """(line, source_id) of every object, table rows included."""

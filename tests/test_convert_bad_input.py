@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 from hypothesis import given, settings
@@ -333,12 +334,12 @@ def test_visdrone_block_parse_equals_the_line_parser(tmp_path_factory, files, mo
     root = visdrone_root(tmp_path_factory.mktemp("vd"), {
         f"f{i}": "".join(",".join(row) + "\n" for row in rows).encode() for i, rows in enumerate(files)})
     fast = convert(load_card("visdrone"), root, split="val")
-    clean = visdrone_txt._clean
-    visdrone_txt._clean = lambda text: 0  # every file through the line parser
+    parsers = visdrone_txt._integer_block, visdrone_txt._parse_block
+    visdrone_txt._integer_block = visdrone_txt._parse_block = lambda *args: None  # every file through the line parser
     try:
         slow = convert(load_card("visdrone"), root, split="val")
     finally:
-        visdrone_txt._clean = clean
+        visdrone_txt._integer_block, visdrone_txt._parse_block = parsers
     assert json.dumps(fast.coco, sort_keys=True) == json.dumps(slow.coco, sort_keys=True)
     def accounting(ledger):  # the block path records its drops before the files it leaves to the line parser
         out = ledger.to_dict()
@@ -346,3 +347,36 @@ def test_visdrone_block_parse_equals_the_line_parser(tmp_path_factory, files, mo
         return out
 
     assert accounting(fast.ledger) == accounting(slow.ledger)
+
+
+
+@pytest.mark.parametrize("case", ["all rows", "images missing", "a negative size"])
+def test_visdrone_split_table_join_equals_joining_each_image(tmp_path, case):
+    """The columns taken from the split's one table (all its rows, or the kept images' rows)
+    give the conversion and the accounting that joining each image's table does."""
+    from flypose_data import convert as convert_module
+
+    rng = np.random.default_rng(3)
+    files = {}
+    for i in range(12):
+        rows = [f"{rng.integers(0, 90)},{rng.integers(0, 70)},{rng.integers(0, 30)},{rng.integers(0, 30)},"
+                f"{rng.integers(0, 2)},{rng.integers(0, 12)},{rng.integers(0, 3)},{rng.integers(0, 3)}"
+                for _ in range(int(rng.integers(0, 6)))]
+        files[f"f{i:02d}"] = "".join(r + "\n" for r in rows).encode()
+    if case == "a negative size":
+        files["f03"] = b"1,2,-3,4,1,1,0,0\n5,6,7,8,1,2,0,0\n"
+    root = visdrone_root(tmp_path, files)
+    if case == "images missing":
+        for stem in ("f00", "f05", "f11"):
+            (root / "images" / f"{stem}.jpg").unlink()
+    fast = convert(load_card("visdrone"), root, split="val")
+    joined = convert_module._Columns._join_split_table
+    convert_module._Columns._join_split_table = lambda self, segs, counts: False
+    try:
+        slow = convert(load_card("visdrone"), root, split="val")
+    finally:
+        convert_module._Columns._join_split_table = joined
+    assert fast.coco["annotations"] and fast.coco == slow.coco
+    assert fast.ledger.to_dict() == slow.ledger.to_dict()
+    if case == "images missing":
+        assert fast.ledger.dropped_by_reason["image_not_found"] > 0

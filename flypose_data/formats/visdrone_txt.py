@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..ledger import Ledger
-from ..source import ObjectTable, SourceImage, SourceLayout, SourceObject
+from ..source import ObjectTable, SourceImage, SourceLayout, SourceObject, TableRows
 from ._common import (
     background_images,
     find_image,
@@ -89,7 +89,7 @@ def _labels(codes: np.ndarray) -> np.ndarray:
 
 
 def _tables(block: np.ndarray, integers: np.ndarray | None, files: list[str], counts: list[int],
-            ledger: Ledger) -> list[ObjectTable | None]:
+            ledger: Ledger) -> list[ObjectTable | TableRows | None]:
     """Per-file columns from one parsed block, as views into it; None for a file that needs the
     line-by-line path (a NaN, an infinite, fractional or huge flag). `integers` is the block as
     the integer parser read it, if it did: then every field is a small integer already."""
@@ -108,21 +108,24 @@ def _tables(block: np.ndarray, integers: np.ndarray | None, files: list[str], co
             ints = np.nan_to_num(flags).astype(np.int64)
     negative = ((block[:, 2] < 0) | (block[:, 3] < 0)) & ~bad_row
     per_file = (lambda rows: np.add.reduceat(rows, starts) > 0) if counts else (lambda rows: np.zeros(0, bool))
-    labels, boxes = _labels(ints[:, 1]), block[:, :4]
-    score, trunc, occl = ints[:, 0], ints[:, 2], ints[:, 3]
-    out: list[ObjectTable | None] = []
+    # contiguous columns (not strided views of the block): every later pass over them is faster
+    column = np.ascontiguousarray
+    whole = ObjectTable(labels=_labels(ints[:, 1]), boxes=column(block[:, :4]), lines=lines,
+                        fields={"score": column(ints[:, 0]), "truncation": column(ints[:, 2]),
+                                "occlusion": column(ints[:, 3])})
+    out: list[ObjectTable | TableRows | None] = []
     for name, a, n, bad, neg in zip(files, starts.tolist(), counts, per_file(bad_row).tolist(),
                                     per_file(negative).tolist()):
         if bad:
             out.append(None)
-            continue
-        rows: slice | np.ndarray = slice(a, a + n)
-        if neg:
-            for i in (np.flatnonzero(negative[rows]) + a).tolist():
+        elif neg:
+            for i in (np.flatnonzero(negative[a:a + n]) + a).tolist():
                 ledger.drop(name, "negative_size", line=int(lines[i]), detail=f"w={block[i, 2]:g} h={block[i, 3]:g}")
-            rows = np.flatnonzero(~negative[rows]) + a
-        out.append(ObjectTable(labels=labels[rows], boxes=boxes[rows], lines=lines[rows],
-                               fields={"score": score[rows], "truncation": trunc[rows], "occlusion": occl[rows]}))
+            rows = np.flatnonzero(~negative[a:a + n]) + a
+            out.append(ObjectTable(labels=whole.labels[rows], boxes=whole.boxes[rows], lines=lines[rows],
+                                   fields={k: v[rows] for k, v in whole.fields.items()}))
+        else:
+            out.append(whole.rows(a, a + n))
     return out
 
 
@@ -178,20 +181,33 @@ def _parse_block(text: str, rows: int) -> tuple[np.ndarray, np.ndarray | None] |
     return (block, None) if block.shape == (rows, 8) else None
 
 
+def _joined_rows(texts: list[str], which: list[int]) -> str:
+    return "\n".join(texts[i].rstrip("\n") for i in which)
+
+
 def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[SourceImage]:
     index = index_images(layout.images_root, layout.image_exts)
     used: set[str] = set()
     files = [p for p in layout.annotation_files if layout.split_list is None or p.stem in layout.split_list]
     texts = [read_text(p) for p in files]
-    rows = [_clean(t) for t in texts]
     # Clean files are parsed in one C call; a file it rejects falls back to the line-by-line parser.
-    tables: dict[int, ObjectTable | None] = {}
+    # The usual split is all clean integer rows: the integer parser's own check of the whole text
+    # says so (a blank line, a trailing comma, a space or a wrong count anywhere fails it), and
+    # then no file needs checking on its own (searching each for the marks of an unclean one
+    # costs half of what parsing them does).
+    rows = [t.count("\n") + (0 if t.endswith("\n") else 1) if t else 0 for t in texts]
     clean = [i for i, r in enumerate(rows) if r]
-    if clean:
-        parsed = _parse_block("\n".join(texts[i].rstrip("\n") for i in clean), sum(rows[i] for i in clean))
-        if parsed is not None:
-            found = _tables(*parsed, [files[i].name for i in clean], [rows[i] for i in clean], ledger)
-            tables = dict(zip(clean, found))
+    integers = _integer_block(_joined_rows(texts, clean), sum(rows[i] for i in clean)) if clean else None
+    if integers is not None:
+        parsed = integers.astype(np.float64), integers
+    else:
+        rows = [_clean(t) for t in texts]
+        clean = [i for i, r in enumerate(rows) if r]
+        parsed = _parse_block(_joined_rows(texts, clean), sum(rows[i] for i in clean)) if clean else None
+    tables: dict[int, ObjectTable | TableRows | None] = {}
+    if parsed is not None:
+        found = _tables(*parsed, [files[i].name for i in clean], [rows[i] for i in clean], ledger)
+        tables = dict(zip(clean, found))
     for i, ann_path in enumerate(files):
         rel, stem = ann_path.name, ann_path.stem
         table = tables.get(i)
