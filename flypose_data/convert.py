@@ -22,7 +22,7 @@ from .core.geometry import AREA_RULE, clip_xywh, num_keypoints
 from .core.person_set import coco_document
 from .errors import FlyposeError
 from .formats import get_reader
-from .images import RootGuard, decode_many, header_size, safe_relative
+from .images import RootGuard, decode_many, safe_relative
 from .io import gc_paused, read_json, read_text, write_json
 from .ledger import Ledger
 from .source import ObjectTable, SourceImage, SourceLayout, SourceObject, TableRows
@@ -243,7 +243,12 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         # are safe_relative's POSIX form, so on POSIX the join is the Path's own text)
         path = os.path.join(root_s, name) if os.sep == "/" else str(root / name)
         w, h = image.width, image.height
-        if not guard.allows(path):
+        needs_header = not verify_images and not (w and h)
+        if needs_header:  # checked and read in one step (RootGuard.header_size)
+            allowed, size = guard.header_size(path)
+        else:
+            allowed = guard.allows(path)
+        if not allowed:
             ledger.image_problem(name, "outside_root", f"{path} resolves outside {root}; refused")
             _drop_all(ledger, image, "outside_root")
             continue
@@ -260,8 +265,7 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
                                      f"annotation says {w}x{h}, the file decodes to {size[0]}x{size[1]}; "
                                      "the decoded size is used")
             w, h = size
-        elif not (w and h):
-            size = header_size(path)
+        elif needs_header:
             if size is None:
                 reason = "image_unreadable" if os.path.isfile(path) else "image_not_found"
                 ledger.image_problem(name, reason,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 from contextlib import contextmanager
@@ -36,16 +37,39 @@ class RootGuard:
     def _inside(self, real: str) -> bool:
         return any(_under(real, r) for r in self.real_roots)
 
-    def allows(self, path: Path) -> bool:
-        parent = os.path.dirname(str(path))
+    def _folder_allows(self, path: str) -> bool:
+        parent = os.path.dirname(path)
         ok = self._dirs.get(parent)
         if ok is None:
             ok = self._dirs[parent] = self._inside(os.path.realpath(parent))
-        if not ok:
+        return ok
+
+    def allows(self, path: Path) -> bool:
+        path = str(path)
+        if not self._folder_allows(path):
             return False
         if os.path.islink(path):
             return self._inside(os.path.realpath(path))
         return True
+
+    def header_size(self, path: str) -> tuple[bool, tuple[int, int] | None]:
+        """(allows(path), header_size(path)) in one step, the size None where not allowed: the
+        file is opened without following a link, so a file that is not one is checked and opened
+        by one call (what was an lstat and an open, and no window between them); a link is
+        opened only when its target lies under a root."""
+        if not _NO_FOLLOW:  # no O_NOFOLLOW here (Windows): check, then open
+            return (True, header_size(path)) if self.allows(path) else (False, None)
+        if not self._folder_allows(path):
+            return False, None
+        try:
+            fd = os.open(path, _HEADER_FLAGS | _NO_FOLLOW)
+        except OSError as exc:
+            if exc.errno in (errno.ELOOP, errno.EMLINK) and os.path.islink(path):
+                return (True, header_size(path)) if self._inside(os.path.realpath(path)) else (False, None)
+            return True, None
+        except ValueError:
+            return True, None
+        return True, _header_size_of(fd, path)
 
 
 def _under(path: str, root: str) -> bool:
@@ -63,6 +87,11 @@ def header_size(path: Path) -> tuple[int, int] | None:
         fd = os.open(path, _HEADER_FLAGS)
     except (OSError, ValueError):
         return None
+    return _header_size_of(fd, path)
+
+
+def _header_size_of(fd: int, path: str | Path) -> tuple[int, int] | None:
+    """header_size of the file open as `fd` (closed here)."""
     try:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
             return None
@@ -85,6 +114,7 @@ def header_size(path: Path) -> tuple[int, int] | None:
 
 HEADER_BYTES = 8192
 _HEADER_FLAGS = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0)
+_NO_FOLLOW = getattr(os, "O_NOFOLLOW", 0)
 _NOT_SOF = (0xC4, 0xC8, 0xCC)  # DHT, JPG, DAC: in the SOF range, but no frame header
 
 

@@ -103,3 +103,33 @@ def test_header_size_on_the_repository_images():
     assert len(images) > 20
     for p in images:
         assert header_size(p) == reference(p), p
+
+
+def test_guard_header_size_is_allows_then_header_size(tmp_path):
+    """RootGuard.header_size (no-follow open, one step) answers what allows() and header_size()
+    answer one after the other, for every kind of entry a folder of images may hold."""
+    import os
+
+    from flypose_data.images import RootGuard
+
+    root, outside = tmp_path / "root", tmp_path / "outside"
+    (root / "sub").mkdir(parents=True)
+    outside.mkdir()
+    (root / "plain.jpg").write_bytes(jpeg(40, 30))
+    (root / "sub/deep.jpg").write_bytes(jpeg(20, 10))
+    (outside / "secret.jpg").write_bytes(jpeg(50, 60))
+    (root / "damaged.jpg").write_bytes(b"\xff\xd8\xff")
+    (root / "link_in.jpg").symlink_to(root / "plain.jpg")
+    (root / "link_out.jpg").symlink_to(outside / "secret.jpg")
+    (root / "link_broken.jpg").symlink_to(root / "nowhere.jpg")
+    (root / "dir.jpg").mkdir()
+    (root / "folder_out").symlink_to(outside)
+    os.mkfifo(root / "fifo.jpg")
+    names = ["plain.jpg", "sub/deep.jpg", "damaged.jpg", "link_in.jpg", "link_out.jpg", "link_broken.jpg",
+             "dir.jpg", "fifo.jpg", "missing.jpg", "folder_out/secret.jpg", "../outside/secret.jpg"]
+    guard = RootGuard(root)
+    got = {n: guard.header_size(str(root / n)) for n in names}
+    want = {n: (True, header_size(root / n)) if RootGuard(root).allows(root / n) else (False, None) for n in names}
+    assert got == want
+    assert got["plain.jpg"] == got["link_in.jpg"] == (True, (40, 30))
+    assert got["link_out.jpg"] == got["folder_out/secret.jpg"] == (False, None)

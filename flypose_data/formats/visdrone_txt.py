@@ -81,6 +81,8 @@ _NAMES = np.array([CATEGORIES[c] for c in range(len(CATEGORIES))], object)
 
 def _labels(codes: np.ndarray) -> np.ndarray:
     """Category names of integer codes (an object array), one numpy gather for the known ones."""
+    if len(codes) and 0 <= codes.min() and codes.max() < len(_NAMES):  # the usual split: all known
+        return _NAMES[codes]
     known = (codes >= 0) & (codes < len(_NAMES))
     names = _NAMES[np.where(known, codes, 0)]
     for i in np.flatnonzero(~known).tolist():
