@@ -333,6 +333,8 @@ class _Columns:
 
     def __init__(self, field_names: set[str]):
         self.field_names = sorted(field_names)
+        self.label_codes: np.ndarray | None = None  # labels == label_names[label_codes], where known
+        self.label_names: np.ndarray | None = None
         # objects: (image row, count, labels, boxes, lines, source ids, pseudo flags, keypoints,
         # fields); a table: (image row, count, table), laid out so in join() (_table_segment), with
         # None for the columns a table does not have (no ids, real boxes, no keypoints)
@@ -393,6 +395,8 @@ class _Columns:
             def take(column):
                 return column[rows]
         self.labels, self.lines, self.source_ids = take(whole.labels), take(whole.lines), None
+        if whole.label_codes is not None:
+            self.label_codes, self.label_names = take(whole.label_codes), whole.label_names
         self.fields = {key: take(whole.fields[key]) if key in whole.fields else None for key in self.field_names}
         self.pseudo, self.keypoints = np.zeros(self.n, bool), None
         self.boxes = take(_float_boxes(whole.boxes))
@@ -467,7 +471,10 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     x, y, bw, bh = boxes.T
 
     kind = {label: 1 for label in card.person_labels} | {label: 2 for label in card.ignore_labels}
-    cls = np.fromiter(map(kind.get, cols.labels, repeat(0)), np.int8, n)
+    if cols.label_codes is not None:  # a category's kind once, not a look-up per object
+        cls = np.array([kind.get(name, 0) for name in cols.label_names.tolist()], np.int8)[cols.label_codes]
+    else:
+        cls = np.fromiter(map(kind.get, cols.labels, repeat(0)), np.int8, n)
     box, clipped = clip_xywh(boxes, iw, ih)
     cw, ch = box[:, 2], box[:, 3]
     degenerate = (cls > 0) & ((cw < 1) | (ch < 1))
@@ -509,9 +516,10 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     ledger.drop_many("non_person_class", entries("non_person_class", other, cols.labels[other].tolist()))
     bad = np.flatnonzero(degenerate)
     ledger.drop_many("degenerate_box", entries("degenerate_box", bad, [
-        f"box [{x[i]:g}, {y[i]:g}, {bw[i]:g}, {bh[i]:g}] is under 1 px after clipping to {int(iw[i])}x{int(ih[i])}"
-        for i in bad.tolist()]))
-    dont_care = keep & (reason != None)  # noqa: E711 (element-wise)
+        f"box [{bx:g}, {by:g}, {bwi:g}, {bhi:g}] is under 1 px after clipping to {int(wi)}x{int(hi)}"
+        for bx, by, bwi, bhi, wi, hi in zip(*(v[bad].tolist() for v in (x, y, bw, bh, iw, ih)))]))
+    has_reason = reason != None  # noqa: E711 (element-wise)
+    dont_care = keep & has_reason
     n_ignored = int(dont_care.sum())
     ledger.keep(int(keep.sum()) - n_ignored)
     ledger.ignore(n_ignored)
@@ -527,7 +535,7 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     # attributes: the usual row of a line format (no pseudo box, no id; occlusion, truncation and a
     # line given; neither clipped nor don't-care) in one literal, every other row by _attributes;
     # the same keys in the same order either way
-    usual = (~(cols.pseudo | clipped | (reason != None)) & _given(cols.source_ids, False)  # noqa: E711
+    usual = (~(cols.pseudo | clipped | has_reason) & _given(cols.source_ids, False)
              & _given(occ_col) & _given(trunc_col) & _given(cols.lines))[rows].tolist()
     out = [{"id": j, "image_id": image_id, "category_id": 1, "bbox": bbox, "area": a, "iscrowd": crowd,
             "attributes": {"source_class": label, "occlusion": occ, "truncation": trunc, "source_line": line}

@@ -30,6 +30,9 @@ class ObjectTable:
     boxes: np.ndarray                # (n, 4) xywh, pixels (or fractions when the image is normalised)
     lines: np.ndarray                # (n,) int64, 1-based line of each object
     fields: dict[str, np.ndarray] = field(default_factory=dict)  # (n,) each; ints stay int64
+    # the labels as categories, where the reader has them so: labels == label_names[label_codes]
+    label_codes: np.ndarray | None = None
+    label_names: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.labels)

@@ -70,6 +70,7 @@ def clip_xywh(boxes: Sequence | np.ndarray, width, height) -> tuple[np.ndarray, 
     """
     b = as_boxes(boxes)
     out = b.copy()
+    crossing = []
     for axis, size in ((0, width), (1, height)):
         start, side = b[:, axis], b[:, axis + 2]
         limit = np.broadcast_to(np.asarray(size, np.float64), start.shape)
@@ -81,7 +82,13 @@ def clip_xywh(boxes: Sequence | np.ndarray, width, height) -> tuple[np.ndarray, 
             lo = np.clip(start[cross], 0.0, limit[cross])
             out[cross, axis] = lo
             out[cross, axis + 2] = np.clip(end[cross], 0.0, limit[cross]) - lo
-    changed = (out != b).any(axis=1)  # NaN != NaN: a NaN box counts as changed, as it always has
+            crossing.append(cross)
+    changed = np.zeros(len(b), bool)
+    if crossing:
+        rows = np.concatenate(crossing)
+        changed[rows] = (out[rows] != b[rows]).any(axis=1)
+    if np.isnan(b.sum()):  # NaN != NaN: a NaN box counts as changed, as it always has
+        changed |= np.isnan(b).any(axis=1)
     return out, changed
 
 

@@ -81,8 +81,6 @@ _NAMES = np.array([CATEGORIES[c] for c in range(len(CATEGORIES))], object)
 
 def _labels(codes: np.ndarray) -> np.ndarray:
     """Category names of integer codes (an object array), one numpy gather for the known ones."""
-    if len(codes) and 0 <= codes.min() and codes.max() < len(_NAMES):  # the usual split: all known
-        return _NAMES[codes]
     known = (codes >= 0) & (codes < len(_NAMES))
     names = _NAMES[np.where(known, codes, 0)]
     for i in np.flatnonzero(~known).tolist():
@@ -112,9 +110,12 @@ def _tables(block: np.ndarray, integers: np.ndarray | None, files: list[str], co
     per_file = (lambda rows: np.add.reduceat(rows, starts) > 0) if counts else (lambda rows: np.zeros(0, bool))
     # contiguous columns (not strided views of the block): every later pass over them is faster
     column = np.ascontiguousarray
-    whole = ObjectTable(labels=_labels(ints[:, 1]), boxes=column(block[:, :4]), lines=lines,
-                        fields={"score": column(ints[:, 0]), "truncation": column(ints[:, 2]),
-                                "occlusion": column(ints[:, 3])})
+    codes = column(ints[:, 1])
+    known = bool(len(codes)) and 0 <= codes.min() and codes.max() < len(_NAMES)  # the usual split
+    whole = ObjectTable(labels=_NAMES[codes] if known else _labels(codes), boxes=column(block[:, :4]),
+                        lines=lines, fields={"score": column(ints[:, 0]), "truncation": column(ints[:, 2]),
+                                             "occlusion": column(ints[:, 3])},
+                        label_codes=codes if known else None, label_names=_NAMES if known else None)
     out: list[ObjectTable | TableRows | None] = []
     for name, a, n, bad, neg in zip(files, starts.tolist(), counts, per_file(bad_row).tolist(),
                                     per_file(negative).tolist()):
