@@ -194,14 +194,19 @@ def read_bytes(path: str | os.PathLike) -> bytes:
         raise FlyposeError(f"{path}: file not found") from None
     try:
         # os.read, not a file object: for thousands of small label files the object is most of
-        # the cost. One read of the size fstat gives, then reads until the end (a file that grew)
-        size = os.fstat(fd).st_size
-        chunks = [os.read(fd, size)] if size else []
+        # the cost. A small file is one read (and the empty one that says it ended); a larger
+        # one gets one read of the rest that fstat gives, then reads until the end (it may grow)
+        chunks = [os.read(fd, _FIRST_READ)]
+        if len(chunks[0]) == _FIRST_READ and (rest := os.fstat(fd).st_size - _FIRST_READ) > 0:
+            chunks.append(os.read(fd, rest))
         while more := os.read(fd, 1 << 20):
             chunks.append(more)
     finally:
         os.close(fd)
     return chunks[0] if len(chunks) == 1 else b"".join(chunks)
+
+
+_FIRST_READ = 1 << 16  # under malloc's mmap threshold: no map and unmap per small file
 
 
 def read_json(path: str | os.PathLike) -> Any:

@@ -445,6 +445,20 @@ def test_umask_is_never_read_and_outputs_get_its_mode(tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.iterdir()] == ["x.json"]  # no temp file left
 
 
+# ---------------------------------------------------------------- io: reading a file
+
+@pytest.mark.parametrize("size", [0, 1, 65535, 65536, 65537, 200_000, 3 << 20])
+def test_read_bytes_reads_every_size_whole(tmp_path, size):
+    """One read for a small file, the fstat'd rest for a larger one: every size comes back whole
+    (the sizes straddle the first read's 64 KiB and the 1 MiB reads after it)."""
+    from flypose_data.io import _FIRST_READ, read_bytes
+
+    assert _FIRST_READ == 65536
+    data = np.random.default_rng(size).integers(0, 256, size, np.uint8).tobytes()
+    (tmp_path / "f").write_bytes(data)
+    assert read_bytes(tmp_path / "f") == data
+
+
 # ---------------------------------------------------------------- io: a large array read in pieces
 
 PIECE_CASES = {
