@@ -70,12 +70,13 @@ def _files_in(folder: Path, name: str) -> list[Path]:
     """The files in one folder whose names match the glob `name`, sorted, as glob.glob finds them
     (hidden names only for a pattern that starts with a dot). The folder's entry types say which
     are files: a stat per file is most of the time of a glob over thousands of label files."""
+    hidden = name.startswith(".")
     try:
         with os.scandir(folder) as it:
-            entries = {e.name: e for e in it if name.startswith(".") or not e.name.startswith(".")}
+            files = [e.name for e in it if (hidden or not e.name.startswith(".")) and e.is_file()]
     except OSError:  # no such folder, or not one: no matches, as for glob
         return []
-    return [folder / n for n in sorted(fnmatch.filter(entries, name)) if entries[n].is_file()]
+    return [folder / n for n in sorted(fnmatch.filter(files, name))]
 
 
 def split_in_name(card: DatasetCard, source: str | Path) -> str | None:

@@ -167,9 +167,9 @@ def check_outside(outputs: dict[str, Any], folders: dict[str, Any]) -> None:
 def dumps_json(obj: Any, indent: bool = False) -> bytes:
     """Sorted keys so the same data always gives the same bytes."""
     opts = orjson.OPT_SORT_KEYS | orjson.OPT_SERIALIZE_NUMPY
-    if indent:
-        opts |= orjson.OPT_INDENT_2
-    return orjson.dumps(obj, option=opts) + (b"\n" if indent else b"")
+    if indent:  # the newline by orjson itself: adding it after would copy the whole text
+        opts |= orjson.OPT_INDENT_2 | orjson.OPT_APPEND_NEWLINE
+    return orjson.dumps(obj, option=opts)
 
 
 def write_json(path: str | os.PathLike, obj: Any, indent: bool = False) -> Path:
