@@ -137,7 +137,7 @@ _ROW = b",,,,,,,\n"  # what is left of a row of eight integers without its digit
 
 
 def _integer_block(text: str, rows: int) -> np.ndarray | None:
-    """`rows` lines of eight integers that fit int64 as a rows x 8 int64 array, else None.
+    """`rows` lines of eight integers (each under 2**53 in size) as a rows x 8 int64 array, else None.
 
     numpy's separator parser reads them in one pass, about twice as fast as loadtxt's integer
     parser, but it checks less, so the text is checked first, with bytes operations that take
@@ -185,6 +185,7 @@ def _parse_block(text: str, rows: int) -> tuple[np.ndarray, np.ndarray | None] |
 
 
 def _joined_rows(texts: list[str], which: list[int]) -> str:
+    """The texts' rows as one text, one row a line (a file's final newline dropped)."""
     return "\n".join(texts[i].rstrip("\n") for i in which)
 
 
