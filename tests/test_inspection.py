@@ -148,7 +148,8 @@ def test_inspect_cli_and_app_on_loopback(fo, sample, tmp_path):
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        # faulthandler: a run that does not stop on Ctrl-C is aborted below and says where it hung
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}
         proc = subprocess.Popen([sys.executable, "-m", "flypose_data.cli", "inspect", str(sample / "test-pose.json"),
                                  "--name", name, "--launch", "--port", str(port)], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -163,7 +164,12 @@ def test_inspect_cli_and_app_on_loopback(fo, sample, tmp_path):
             assert b"<html" in page.lower()
         finally:
             proc.send_signal(signal.SIGINT)
-            out, _ = proc.communicate(timeout=60)
+            try:
+                out, _ = proc.communicate(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGABRT)  # faulthandler prints every thread's stack
+                hung, _ = proc.communicate(timeout=30)
+                pytest.fail("inspect --launch did not stop within 60 s of Ctrl-C; its threads:\n" + hung[-8000:])
         out = "".join(said) + out
         assert proc.returncode == 0, out
         # FiftyOne's own advice and retries stay off the terminal without --debug
