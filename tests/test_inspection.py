@@ -150,7 +150,12 @@ def test_inspect_cli_and_app_on_loopback(fo, sample, tmp_path):
             port = s.getsockname()[1]
         # faulthandler: a run that does not stop on Ctrl-C is aborted below and says where it hung
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}
-        proc = subprocess.Popen([sys.executable, "-m", "flypose_data.cli", "inspect", str(sample / "test-pose.json"),
+        # The command as a terminal starts it, with Ctrl-C's default handler: a test run started
+        # in the background (`cmd &` in a script) ignores SIGINT, every child inherits that, and
+        # Python keeps an inherited SIG_IGN, so the SIGINT below would never arrive
+        as_in_a_terminal = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                            "sys.argv[0] = 'flypose-data'; runpy.run_module('flypose_data.cli', run_name='__main__')")
+        proc = subprocess.Popen([sys.executable, "-c", as_in_a_terminal, "inspect", str(sample / "test-pose.json"),
                                  "--name", name, "--launch", "--port", str(port)], env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         said = []
