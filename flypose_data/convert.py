@@ -536,8 +536,8 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     # attributes: the usual row of a line format (no pseudo box, no id; occlusion, truncation and a
     # line given; neither clipped nor don't-care) in one literal, every other row by _attributes;
     # the same keys in the same order either way
-    usual = (~(cols.pseudo | clipped | has_reason) & _given(cols.source_ids, False)
-             & _given(occ_col) & _given(trunc_col) & _given(cols.lines))[rows].tolist()
+    usual = (~(cols.pseudo | clipped | has_reason | _given(cols.source_ids, n))
+             & _given(occ_col, n) & _given(trunc_col, n) & _given(cols.lines, n))[rows].tolist()
     out = [{"id": j, "image_id": image_id, "category_id": 1, "bbox": bbox, "area": a, "iscrowd": crowd,
             "attributes": {"source_class": label, "occlusion": occ, "truncation": trunc, "source_line": line}
             if u else _attributes(label, ps, clip, r, occ, trunc, sid, line)}
@@ -551,14 +551,14 @@ def _annotations(card: DatasetCard, images: list[SourceImage], sizes: list[tuple
     return out
 
 
-def _given(column: np.ndarray | None, present: bool = True) -> np.ndarray | bool:
-    """Where a column holds a value (`present`), or holds none (not `present`)."""
+def _given(column: np.ndarray | None, n: int) -> np.ndarray:
+    """Where a column of n rows holds a value: nowhere for a column no object has, everywhere
+    for a typed one, where it is not None for an object column."""
     if column is None:
-        return not present
+        return np.zeros(n, bool)
     if column.dtype != object:
-        return present
-    given = column != None  # noqa: E711 (element-wise)
-    return given if present else ~given
+        return np.ones(n, bool)
+    return column != None  # noqa: E711 (element-wise)
 
 
 def _attributes(label: str, pseudo: bool, clip: bool, r: str | None, occlusion: Any, truncation: Any,

@@ -72,8 +72,13 @@ def _clean(text: str) -> int:
     """Rows in `text` when every line is 8 plain comma-separated fields (the fast path), else 0."""
     if not text or "\n\n" in text or text.startswith("\n") or ",\n" in text or " " in text:
         return 0
-    rows = text.count("\n") + (0 if text.endswith("\n") else 1)
+    rows = _line_count(text)
     return rows if text.count(",") == 7 * rows else 0
+
+
+def _line_count(text: str) -> int:
+    """Lines in a non-empty text, a last line without its newline included."""
+    return text.count("\n") + (0 if text.endswith("\n") else 1)
 
 
 _NAMES = np.array([CATEGORIES[c] for c in range(len(CATEGORIES))], object)
@@ -199,7 +204,7 @@ def read(layout: SourceLayout, ledger: Ledger, options: dict) -> Iterator[Source
     # says so (a blank line, a trailing comma, a space or a wrong count anywhere fails it), and
     # then no file needs checking on its own (searching each for the marks of an unclean one
     # costs half of what parsing them does).
-    rows = [t.count("\n") + (0 if t.endswith("\n") else 1) if t else 0 for t in texts]
+    rows = [_line_count(t) if t else 0 for t in texts]
     clean = [i for i, r in enumerate(rows) if r]
     integers = _integer_block(_joined_rows(texts, clean), sum(rows[i] for i in clean)) if clean else None
     if integers is not None:
