@@ -180,14 +180,45 @@ def test_a_stream_runs_on_the_latest_frames_and_counts_the_dropped_ones(models, 
     assert {r["image_id"] for r in json.loads(out.read_text())} == set(processed)
 
 
-def test_a_trained_detector_exports_though_top_k_meets_tied_scores(sample, tmp_path):
-    """After training, encoder positions whose anchors leave the image (their features zeroed)
-    score exactly alike at the top-k boundary; PyTorch and onnxruntime pick different ones among
-    them. The check pairs the other queries one to one and allows only the tied ones to differ."""
+TRAINED = REPO / "tests/data/detector-640-steps"  # checkpoints/last of a 640-step run (its README)
+
+
+def test_a_detector_trained_640_steps_exports_and_matches_pytorch_on_the_same_queries(tmp_path):
+    """A trained detector scores the background positions within float rounding of one another:
+    PyTorch's and onnxruntime's top-k pick different decoder queries, so every box may differ
+    though both graphs are right (the export was refused with 2.99e-01 here). The check runs
+    PyTorch on onnxruntime's pick and checks the pick against PyTorch's own scores."""
+    from flypose_data.train.onnx_export import _query_selection
+
+    out = tmp_path / "d.onnx"
+    res = CliRunner().invoke(main, ["export", "onnx", str(TRAINED), "-o", str(out), "--input-size", "640"])
+    assert res.exit_code == 0, res.output
+    assert "encoder scores" in res.output and "query selection" in res.output
+    session = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    assert [o.name for o in session.get_outputs()] == ["labels", "boxes", "scores"]  # the contract, nothing more
+    model = build_detector(checkpoint=TRAINED).eval()
+    x = np.random.default_rng(5).random((1, 3, 640, 640), dtype=np.float32)  # not the input the check used
+    labels, boxes, scores = session.run(None, {"images": x, "orig_target_sizes": np.array([[640, 640]], np.int64)})
+    with torch.no_grad(), _query_selection(model.config.num_queries) as seen:
+        plain = model(pixel_values=torch.from_numpy(x[:, ::-1].copy()))
+    enc = seen[0][0][0].numpy()
+    k = model.config.num_queries
+    top = np.sort(enc)[::-1]
+    assert top[k - 1] - top[k] < 1e-4 and top[0] - top[k - 1] < 1e-3  # the case: near-ties at the boundary
+    b = plain.pred_boxes[0].numpy()
+    ref = np.concatenate([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2], -1) * 640
+    # the outputs as sets: each onnxruntime query has a PyTorch twin, except those picked differently
+    twin = np.abs(boxes[0][:, None] - ref[None]).max(-1).min(1)
+    assert (twin < 0.1).sum() >= k - 4, twin
+    assert (labels == 0).all() and np.abs(np.sort(scores[0]) - np.sort(plain.logits[0, :, 0].sigmoid().numpy())).max() < 1e-3
+
+
+def test_a_detector_with_exactly_tied_scores_exports(sample, tmp_path):
+    """After a first epoch, positions whose anchors leave the image (features zeroed) score exactly
+    alike, and top-k meets them at its boundary: the export is checked and written."""
     import yaml
 
     from flypose_data.train.detector import train_detector
-    from flypose_data.train.onnx_export import _tied_queries
 
     cfg = tmp_path / "t.yaml"
     cfg.write_text(yaml.safe_dump({"build": str(sample), "train": "train", "output": str(tmp_path / "run"),
@@ -195,13 +226,38 @@ def test_a_trained_detector_exports_though_top_k_meets_tied_scores(sample, tmp_p
                                    "lr": 0.0005, "warmup_steps": 4, "ema": {"decay": 0.99, "warmup_steps": 4},
                                    "loss": "nwd", "nwd_constant": 3.2}))
     train_detector(cfg)
-    best = tmp_path / "run/checkpoints/last"
-    res = CliRunner().invoke(main, ["export", "onnx", str(best), "-o", str(tmp_path / "d.onnx"), "--input-size", "320"])
+    last = tmp_path / "run/checkpoints/last"
+    res = CliRunner().invoke(main, ["export", "onnx", str(last), "-o", str(tmp_path / "d.onnx"), "--input-size", "320"])
     assert res.exit_code == 0, res.output
-    model = build_detector(checkpoint=best).eval()
+    model = build_detector(checkpoint=last).eval()
     with torch.no_grad():
-        tied = _tied_queries(model, torch.rand(1, 3, 320, 320))
-    assert tied > 0  # the case this test is for: tied queries at the boundary, and still an export
+        enc = model(pixel_values=torch.rand(1, 3, 320, 320)).enc_outputs_class[0].max(-1).values
+    top = torch.topk(enc, model.config.num_queries).values
+    assert int((enc == top[-1]).sum()) > int((top == top[-1]).sum())  # the case: a tie across the boundary
+
+
+def test_an_export_that_computes_other_boxes_is_refused_naming_the_output(models, tmp_path, monkeypatch):
+    """A graph that traces to other values (here: boxes moved 2 px in the traced graph only) is not
+    written, and the refusal says which output differs, by how much, where."""
+    from flypose_data.train import onnx_export
+
+    wrappers = onnx_export._wrappers
+
+    def moved():
+        detector, pose = wrappers()
+
+        class Moved(detector):
+            def forward(self, images, orig_target_sizes):
+                labels, boxes, scores = super().forward(images, orig_target_sizes)
+                return labels, boxes + 2.0 * float(torch.jit.is_tracing()), scores
+        return Moved, pose
+
+    monkeypatch.setattr(onnx_export, "_wrappers", moved)
+    out = tmp_path / "d.onnx"
+    res = CliRunner().invoke(main, ["export", "onnx", str(models["det"]), "-o", str(out), "--input-size", "320"])
+    assert res.exit_code == 2 and not out.exists(), res.output
+    assert "differs from PyTorch: boxes by 1.04e-03 at query " in res.output and "not written" in res.output
+    assert "labels" not in res.output and "scores by" not in res.output, res.output
 
 
 def test_pose_batches_give_the_same_keypoints(models, sample, tmp_path):

@@ -123,5 +123,5 @@ def export_onnx_cmd(checkpoint, output, input_size):
     from ..train.onnx_export import export_onnx
 
     res = export_onnx(checkpoint, output, input_size=input_size)
-    click.echo(f"wrote {res['output']} ({res['kind']}; onnxruntime vs PyTorch max difference "
-               + ", ".join(f"{d:.1e}" for d in res["max_abs_diff"]) + ")")
+    click.echo(f"wrote {res['output']} ({res['kind']}; onnxruntime vs PyTorch, largest difference: "
+               + ", ".join(f"{name} {d:.1e}" for name, d in zip(res["checked"], res["max_abs_diff"])) + ")")

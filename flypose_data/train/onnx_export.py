@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import tempfile
 import warnings
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -52,7 +53,6 @@ def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int | None 
     """Export and verify; returns the check's figures (max absolute differences). `input_size` is
     the detector's square input (1280, the released model's, by default; a multiple of 32); a
     pose model's is fixed at 256x192."""
-    import onnxruntime as ort
     import torch
 
     from ..utils.io import check_outside
@@ -80,14 +80,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int | None 
             graph = detector_graph(build_detector(checkpoint=checkpoint)).eval()
             x = torch.from_numpy(rng.random((1, 3, input_size, input_size), dtype=np.float32))
             sizes = torch.tensor([[1920, 1080]], dtype=torch.int64)
-            torch.onnx.export(graph, (x, sizes), str(path), input_names=["images", "orig_target_sizes"],
-                              output_names=["labels", "boxes", "scores"], opset_version=opset, dynamo=False)
-            graph.eval()  # the exporter restores the training flag it found: make sure
-            with torch.no_grad():
-                ref = [t.numpy() for t in graph(x, sizes)]
-                tied = _tied_queries(graph.model, x)
-            feeds = {"images": x.numpy(), "orig_target_sizes": sizes.numpy()}
-            scale = 1920.0  # boxes are in pixels: the tolerance is relative to the frame
+            diffs = _export_detector(graph, x, sizes, path, opset)
         elif kind == "vitpose":
             from .pose import build_pose_model
 
@@ -99,22 +92,118 @@ def export_onnx(checkpoint: str | Path, out: str | Path, input_size: int | None 
             graph.eval()
             x = torch.from_numpy(rng.standard_normal((3, 3, 256, 192), dtype=np.float32))  # another batch size
             with torch.no_grad():
-                ref = [graph(x).numpy()]
-            feeds = {POSE_INPUT: x.numpy()}
-            scale = 1.0
+                want = graph(x).numpy()
+            got = _session(path).run(None, {POSE_INPUT: x.numpy()})[0]
+            diffs = {"heatmaps": _largest_difference(got, want)}
         else:
             raise FlyposeError(f"{checkpoint}: a {kind!r} checkpoint; export onnx takes rt_detr_v2 or vitpose ones")
-        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-        got = session.run(None, feeds)
-        diffs = [float(np.abs(a.astype(np.float64) - b.astype(np.float64)).max()) / (scale if i == 1 else 1.0)
-                 if kind == "rt_detr_v2" else float(np.abs(a - b).max()) for i, (a, b) in enumerate(zip(got, ref))]
-        if kind == "rt_detr_v2" and max(diffs) > TOLERANCE and tied:
-            diffs = _matched_diffs(got, ref, scale, tied)
-        if max(diffs) > TOLERANCE:
-            raise FlyposeError(f"{checkpoint}: the ONNX graph differs from PyTorch by {max(diffs):.2e} (more than "
-                               f"{TOLERANCE}); not written")
+        failed = [f"{name} by {d:.2e}{where}" for name, (d, where) in diffs.items() if d > TOLERANCE]
+        if failed:
+            raise FlyposeError(f"{checkpoint}: the ONNX graph differs from PyTorch: {'; '.join(failed)} (more than "
+                               f"{TOLERANCE}{', boxes as a fraction of the frame' if kind == 'rt_detr_v2' else ''});"
+                               " not written")
         atomic_write_bytes(out, _with_contract(path, checkpoint, kind, input_size))
-    return {"kind": kind, "max_abs_diff": diffs, "output": str(out)}
+    return {"kind": kind, "max_abs_diff": [d for d, _ in diffs.values()], "checked": list(diffs), "output": str(out)}
+
+
+def _session(path: Path):
+    import onnxruntime as ort
+
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
+def _largest_difference(got: np.ndarray, want: np.ndarray, scale: float = 1.0, unit: str = "query") -> tuple:
+    """(max |got - want| / scale, ' at UNIT i', or '' when equal)."""
+    d = np.abs(np.asarray(got, np.float64) - np.asarray(want, np.float64)) / scale
+    if d.size == 0 or d.max() == 0:
+        return 0.0, ""
+    index = np.unravel_index(int(d.argmax()), d.shape)
+    return float(d.max()), f" at {unit} {index[1] if unit == 'query' else index}"
+
+
+QUERY_OUTPUTS = ["query_index", "encoder_scores"]  # verification only: removed before the file is written
+
+
+@contextmanager
+def _query_selection(num_queries: int, forced=None):
+    """RT-DETR picks its decoder queries with one torch.topk of the encoder's scores. This records
+    that call's scores and indices (a list of one (scores, indices)), or, given `forced`, makes it
+    return those indices. A trained detector scores the background positions within a few 1e-6 of
+    one another, so which of them top-k takes, and in which order, is float rounding: PyTorch
+    and onnxruntime pick differently, and every box differs though both graphs are right. The
+    check therefore runs PyTorch on onnxruntime's pick, and checks that pick against PyTorch's
+    own scores."""
+    import torch
+
+    original = torch.topk
+    seen: list = []
+
+    def topk(input, k, *args, **kwargs):  # noqa: A002 - torch.topk's own name
+        if k != num_queries or seen:
+            return original(input, k, *args, **kwargs)
+        if forced is None:
+            values, indices = original(input, k, *args, **kwargs)
+        else:
+            indices = forced.to(input.device)
+            values = input.gather(1, indices)
+        seen.append((input, indices))
+        return values, indices
+
+    torch.topk = topk
+    try:
+        yield seen
+    finally:
+        torch.topk = original
+
+
+def _export_detector(graph, x, sizes, path: Path, opset: int) -> dict[str, tuple]:
+    """Export the detector with its query selection as two extra outputs, run it in onnxruntime,
+    compare it with PyTorch run on the same selection, and write the graph without those outputs.
+    Returns the largest difference (and where) of each checked output."""
+    import onnx
+    import torch
+
+    k = graph.model.config.num_queries
+
+    class WithSelection(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.graph = graph
+
+        def forward(self, images, orig_target_sizes):
+            with _query_selection(k) as seen:
+                labels, boxes, scores = self.graph(images, orig_target_sizes)
+            scores_all, indices = seen[0]
+            return labels, boxes, scores, indices, scores_all
+
+    verify = path.with_name("verify.onnx")
+    torch.onnx.export(WithSelection().eval(), (x, sizes), str(verify), input_names=["images", "orig_target_sizes"],
+                      output_names=["labels", "boxes", "scores", *QUERY_OUTPUTS], opset_version=opset, dynamo=False)
+    graph.eval()  # the exporter restores the training flag it found: make sure
+    feeds = {"images": x.numpy(), "orig_target_sizes": sizes.numpy()}
+    labels, boxes, scores, picked, enc = _session(verify).run(None, feeds)
+    with torch.no_grad(), _query_selection(k, forced=torch.from_numpy(picked)) as seen:
+        want = [t.numpy() for t in graph(x, sizes)]
+    own = seen[0][0].numpy()
+    best = -np.sort(-own, axis=1)[:, :k]
+    frame = float(sizes.max())  # boxes are in pixels: their tolerance is relative to the frame
+    diffs = {
+        "encoder scores": _largest_difference(enc, own, unit="position"),
+        # the k positions onnxruntime took are a top-k of PyTorch's scores, up to those scores' rounding
+        "query selection": _largest_difference(-np.sort(-np.take_along_axis(own, picked, 1), axis=1), best),
+        "labels": _largest_difference(labels, want[0]),
+        "boxes": _largest_difference(boxes, want[1], frame),
+        "scores": _largest_difference(scores, want[2]),
+    }
+    model = onnx.load(str(verify))
+    for output in [o for o in model.graph.output if o.name in QUERY_OUTPUTS]:
+        model.graph.output.remove(output)
+    onnx.save(model, str(path))
+    final = _session(path).run(None, feeds)
+    if not all(np.array_equal(a, b) for a, b in zip(final, (labels, boxes, scores))):
+        raise FlyposeError(f"{path.name}: the graph without the verification outputs computes other values; not "
+                           "written (a bug in flypose-data: please report it with the checkpoint's config.json)")
+    return diffs
 
 
 def _with_contract(path: Path, checkpoint: Path, kind: str, input_size: int) -> bytes:
@@ -140,35 +229,3 @@ def _with_contract(path: Path, checkpoint: Path, kind: str, input_size: int) -> 
     entry = model.metadata_props.add()
     entry.key, entry.value = "flypose", json.dumps(contract, sort_keys=True)
     return model.SerializeToString()
-
-
-def _tied_queries(model, x) -> int:
-    """How many of the decoder's queries were picked among equal encoder scores at the top-k
-    boundary. Positions whose anchors leave the image have their features zeroed, so they score
-    exactly alike; which of them top-k takes is the runtime's choice (PyTorch and onnxruntime
-    differ), and so are those queries' boxes."""
-    import torch
-
-    out = model(pixel_values=x.flip(1))
-    enc = out.enc_outputs_class[0].max(-1).values
-    top = torch.topk(enc, model.config.num_queries)
-    kth = top.values[-1]
-    if int((enc == kth).sum()) <= int((top.values == kth).sum()):
-        return 0  # no tie across the boundary: the selection is unambiguous
-    return int((top.values == kth).sum())
-
-
-def _matched_diffs(got: list, ref: list, scale: float, tied: int) -> list[float]:
-    """Differences after pairing each PyTorch query with its onnxruntime twin (same score and box):
-    up to `tied` queries may have no twin, as they were chosen among equals differently."""
-    labels, boxes, scores = (np.asarray(a[0], np.float64) for a in got)
-    r_labels, r_boxes, r_scores = (np.asarray(a[0], np.float64) for a in ref)
-    cost = np.abs(r_boxes[:, None, :] - boxes[None]).max(-1) / scale + np.abs(r_scores[:, None] - scores[None])
-    best = cost.argmin(1)
-    matched = cost[np.arange(len(best)), best] <= TOLERANCE
-    if (~matched).sum() > tied:
-        return [float(cost.min(1).max())]
-    ok = np.flatnonzero(matched)
-    return [float(np.abs(labels[best[ok]] - r_labels[ok]).max(initial=0)),
-            float(np.abs(boxes[best[ok]] - r_boxes[ok]).max(initial=0)) / scale,
-            float(np.abs(scores[best[ok]] - r_scores[ok]).max(initial=0))]
