@@ -381,3 +381,47 @@ def test_visdrone_split_table_join_equals_joining_each_image(tmp_path, case):
     assert fast.ledger.to_dict() == slow.ledger.to_dict()
     if case == "images missing":
         assert fast.ledger.dropped_by_reason["image_not_found"] > 0
+
+
+def test_every_reader_reports_images_that_are_not_there_the_same_way(tmp_path):
+    """Issue 36: a COCO file gives each image's size, a VisDrone label file does not. Without the
+    images the first keeps its records and the second drops them, but both state the absence in
+    the same report field and the same one line, in convert and per source in build."""
+    import shutil
+
+    import yaml
+
+    sample = Path(__file__).resolve().parents[1] / "flypose_data/sample"
+    shutil.copytree(sample / "hit_uav/annotations", tmp_path / "hit_uav/annotations")
+    shutil.copytree(sample / "visdrone/val/annotations", tmp_path / "visdrone/val/annotations")
+    (tmp_path / "visdrone/val/images").mkdir()
+    hit = convert(load_card("hit_uav"), tmp_path / "hit_uav/annotations/train.json")
+    vis = convert(load_card("visdrone"), tmp_path / "visdrone/val", split="val")
+    n_hit = len(json.loads((sample / "hit_uav/annotations/train.json").read_text())["images"])
+    n_vis = len(list((sample / "visdrone/val/annotations").glob("*.txt")))
+    assert hit.report()["images_not_found"] == {"images": n_hit, "kept": n_hit, "dropped": 0}
+    assert len(hit.coco["images"]) == n_hit and hit.ledger.kept > 0  # the sizes are the file's: kept
+    assert vis.report()["images_not_found"] == {"images": n_vis, "kept": 0, "dropped": n_vis}
+    assert vis.coco["images"] == [] and vis.ledger.kept == vis.ledger.ignored == 0 < vis.ledger.dropped
+    for result in (hit, vis):
+        assert {p["reason"] for p in result.ledger.image_problems} == {"image_not_found"}
+    with pytest.raises(StrictModeError, match="image_not_found: .* does not exist; kept with the annotation's size"):
+        convert(load_card("hit_uav"), tmp_path / "hit_uav/annotations/train.json", strict=True)
+
+    res = CliRunner().invoke(main, ["convert", "hit_uav", str(tmp_path / "hit_uav/annotations/train.json"),
+                                    "-o", str(tmp_path / "hit.json")])
+    assert res.exit_code == 0, res.output
+    assert (f"warning: {n_hit} image(s) not found under {hit.layout.images_root}: {n_hit} kept with the "
+            "annotation's size") in res.output
+    recipe = tmp_path / "r.yaml"
+    recipe.write_text(yaml.safe_dump({"name": "missing", "sources": [
+        {"card": "hit_uav", "root": str(tmp_path / "hit_uav/annotations/train.json"), "splits": ["train"]},
+        {"card": "visdrone", "root": str(tmp_path / "visdrone/val"), "splits": ["val"]},
+        {"card": "visdrone", "name": "present", "root": str(sample / "visdrone/train"), "splits": ["train"]}],
+        "outputs": {"train": {"include": ["hit_uav:train", "present:train"]}, "test": {"include": ["visdrone:val"]}}}))
+    res = CliRunner().invoke(main, ["build", str(recipe), "-o", str(tmp_path / "b"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    lines = res.stderr.splitlines()
+    assert [ln.split(":")[1].strip() for ln in lines] == ["hit_uav", "visdrone"], lines  # one per source, not 'present'
+    assert lines[0].startswith(f"warning: hit_uav:train: {n_hit} image(s) not found under ")
+    assert f"{n_vis} dropped with their objects" in lines[1]

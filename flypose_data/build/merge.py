@@ -17,6 +17,7 @@ import orjson
 from .. import __version__
 from ..convert.split import convert, write_result
 from ..sources.layout import resolve_layout
+from ..sources.ledger import missing_images_line
 from ..core.built_set import BUILD_JOURNAL, BuiltSet, merged_image_path
 from ..core.person_set import PersonSet, coco_document
 from ..utils.errors import FlyposeError, shown
@@ -51,6 +52,7 @@ class BuildResult:
     reused: list[str] = field(default_factory=list)
     converted: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)            # what the build repaired on its way (cache index)
+    #                                                           and each source's images not found
 
     def load_set(self, name: str) -> dict:
         """The merged COCO dict of one output set, read back from its file."""
@@ -67,7 +69,7 @@ class BuildResult:
 
 
 def _summary(report: dict) -> dict:
-    keys = ("read", "kept", "ignored", "dropped", "dropped_by_reason")
+    keys = ("read", "kept", "ignored", "dropped", "dropped_by_reason", "images_not_found", "images_root")
     return {**{k: report[k] for k in keys}, "image_problems": len(report["image_problems"])}
 
 
@@ -138,7 +140,8 @@ def _converted(spec: SourceSpec, split: SplitSpec, out_dir: Path, index: dict, i
             raise FlyposeError(
                 f"{path} was changed since the last build (its sha256 differs from the build index); "
                 "delete it to convert again, or restore it")
-        if entry["fingerprint"] == fp and report_path.exists() and "summary" in entry:
+        # a summary without images_not_found was written before it was counted: convert again
+        if entry["fingerprint"] == fp and report_path.exists() and "images_not_found" in entry.get("summary", {}):
             return PersonSet.from_coco(path), entry["summary"], True, images_root
     result = convert(spec.card, split.path, split=split.split, images_root=split.images_root,
                      annotations=split.annotations, strict=strict,
@@ -383,6 +386,9 @@ def _build(recipe_path: Path, out_dir: Path, link: bool, copy: bool, hash_images
             ledgers[(source, split)] = FilterLedger()
             converted[(source, split)], counts = apply_filters(persons, spec.filters, ledgers[(source, split)])
             summaries[f"{source}:{split}"] = summary
+            missing = missing_images_line(summary["images_not_found"], summary["images_root"])
+            if missing:
+                notes.append(f"{source}:{split}: {missing}")
             filter_counts[f"{source}:{split}"] = counts
 
     # Merge one set at a time, keep its bytes and images, and free what no later set needs.

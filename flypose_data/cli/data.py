@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..sources.ledger import missing_images_line
 from ..utils.errors import FlyposeError
 from .options import images_root_option
 from .output import warn
@@ -22,6 +23,9 @@ def _print_conversion(result, out: Path, report: Path, quiet: bool) -> None:
         click.echo(f"  dropped {n:>7}  {reason}")
     if led.image_problems:
         click.echo(f"  {len(led.image_problems)} image problem(s), see the report")
+    missing = missing_images_line(led.images_not_found(), str(result.layout.images_root))
+    if missing:
+        click.echo(f"  warning: {missing}")
     for w in led.warnings:
         click.echo(f"  warning: {w}")
     click.echo(f"wrote {out}\nreport {report}")
@@ -124,7 +128,7 @@ def build_cmd(recipe, out_dir, link, copy, hash_images, strict, quiet):
 
     result = build(recipe, out_dir, link=link, copy=copy, hash_images=hash_images, strict=strict,
                    progress=not quiet and sys.stderr.isatty())
-    warn(result.notes)  # even with --quiet: a repaired cache is said
+    warn(result.notes)  # even with --quiet: a repaired cache is said, and images not found
     if quiet:
         return
     for name, rows in result.stats.items():

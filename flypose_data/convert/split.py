@@ -42,6 +42,7 @@ class ConversionResult:
             "split": self.layout.split,
             "images": len(self.coco["images"]),
             "annotations": len(self.coco["annotations"]),
+            "images_root": str(self.layout.images_root),
             **self.ledger.to_dict(),
         }
 
@@ -159,7 +160,7 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
             size, problem = decoded[name]
             if problem:
                 code, detail = problem.split(": ", 1)
-                ledger.image_problem(name, code, detail)
+                ledger.image_problem(name, code, detail, image="dropped" if size is None else "kept")
                 if size is None:
                     _drop_all(ledger, image, code)
                     continue
@@ -171,11 +172,15 @@ def convert(card: DatasetCard, source: str | Path, *, split: str | None = None,
         elif needs_header:
             if size is None:
                 reason = "image_unreadable" if os.path.isfile(path) else "image_not_found"
-                ledger.image_problem(name, reason,
-                                     f"no size in the annotation and none readable from {path}")
+                ledger.image_problem(name, reason, f"{path} does not exist, and the annotation gives no size"
+                                     if reason == "image_not_found" else
+                                     f"no size in the annotation and none readable from {path}", image="dropped")
                 _drop_all(ledger, image, reason)
                 continue
             w, h = size
+        elif not os.path.isfile(path):  # the size is the annotation's; the image's absence is still a fact
+            ledger.image_problem(name, "image_not_found", f"{path} does not exist; kept with the annotation's "
+                                 f"size {w}x{h}", image="kept")
         attrs: dict[str, Any] = {"source": card.name, "split": layout.split, "modality": card.modality,
                                  "original_file": name}
         if image.source_id is not None:

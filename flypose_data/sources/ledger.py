@@ -69,17 +69,26 @@ class Ledger:
         if self.strict and reason not in EXPECTED_DROP_REASONS:
             raise StrictModeError(self._where() + _describe(entries[0]) + " (--strict stops at the first problem)")
 
-    def image_problem(self, file: str, reason: str, detail: str | None = None) -> None:
-        """A problem with an image rather than an object (missing, unreadable, size mismatch...)."""
+    def image_problem(self, file: str, reason: str, detail: str | None = None, image: str | None = None) -> None:
+        """A problem with an image rather than an object (missing, unreadable, size mismatch...);
+        `image` says what became of it where the caller knows ('kept' or 'dropped')."""
         entry = {"file": file, "reason": reason}
         if detail:
             entry["detail"] = detail
+        if image:
+            entry["image"] = image
         self.image_problems.append(entry)
         if self.strict:
             raise StrictModeError(self._where() + _describe(entry) + " (--strict stops at the first problem)")
 
     def _where(self) -> str:
         return f"{self.source}: " if self.source else ""
+
+    def images_not_found(self) -> dict[str, int]:
+        """Images whose file is absent: how many, kept (the annotation gave their size) and dropped."""
+        missing = [e for e in self.image_problems if e["reason"] == "image_not_found"]
+        dropped = sum(1 for e in missing if e.get("image") == "dropped")
+        return {"images": len(missing), "kept": len(missing) - dropped, "dropped": dropped}
 
     def balanced(self) -> bool:
         return self.read == self.kept + self.ignored + self.dropped
@@ -92,6 +101,7 @@ class Ledger:
             "dropped": self.dropped,
             "dropped_by_reason": dict(sorted(self.dropped_by_reason.items())),
             "drops": self.drops,
+            "images_not_found": self.images_not_found(),
             "image_problems": self.image_problems,
             "warnings": self.warnings,
         }
@@ -107,3 +117,14 @@ def _describe(entry: dict[str, Any]) -> str:
     if entry.get("detail"):
         msg += f": {entry['detail']}"
     return msg
+
+
+def missing_images_line(missing: dict[str, int], images_root: str) -> str | None:
+    """One line for the images a conversion did not find (None when it found them all), the same
+    for every reader: whether an image was kept depends only on whether its annotation gave a size."""
+    if not missing.get("images"):
+        return None
+    what = [f"{missing['kept']} kept with the annotation's size (the set names files that are not there)"
+            if missing["kept"] else "", f"{missing['dropped']} dropped with their objects (no size without the file)"
+            if missing["dropped"] else ""]
+    return f"{missing['images']} image(s) not found under {images_root}: {'; '.join(w for w in what if w)}"
