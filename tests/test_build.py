@@ -256,3 +256,40 @@ def test_a_damaged_cache_index_is_rebuilt_and_said(tmp_path, index):
     assert res.exit_code == 0 and res.exception is None, res.output
     assert "warning:" in res.output and "converts again" in res.output
     assert (out / "train.json").read_bytes() == first
+
+
+def _split_recipe(tmp_path: Path, train_glob: str, test_glob: str, train_root: str | None = None,
+                  train_split: str = "test") -> Path:
+    manipal = str(sample_dir() / "manipal_uav/test")
+    recipe = tmp_path / "split.yaml"
+    recipe.write_text(yaml.safe_dump({"name": "split", "sources": [
+        {"card": "manipal_uav", "name": "manipal_fit",
+         "splits": {train_split: {"root": train_root or manipal, "annotations": train_glob}}},
+        {"card": "manipal_uav", "splits": {"test": {"root": manipal, "annotations": test_glob}}}],
+        "outputs": {"train": {"include": [f"manipal_fit:{train_split}"]}, "test": {"include": ["manipal_uav:test"]}}}))
+    return recipe
+
+
+def test_one_source_split_between_train_and_test_by_its_files(tmp_path):
+    """Issue 36: Manipal-UAV ships one split (test); part of it trains and the rest tests, chosen
+    by annotation globs under two source names. The images keep their own split label; a file
+    both globs take is leakage, found by the files used (a link named otherwise included)."""
+    res = build(_split_recipe(tmp_path, "labels/[0-9]*.txt", "labels/lowlight_*.txt"), tmp_path / "b")
+    train, test = res.load_set("train"), res.load_set("test")
+    assert sorted(im["attributes"]["original_file"] for im in train["images"]) == [
+        "10_IC_P1_frame_000000.png", "30_IC_P1_frame_000002.png"]
+    assert [im["attributes"]["original_file"] for im in test["images"]] == ["lowlight_20_P2_frame_000001.png"]
+    assert {im["attributes"]["split"] for im in train["images"] + test["images"]} == {"test"}
+    assert len(train["annotations"]) > 0 and len(test["annotations"]) > 0
+
+    with pytest.raises(FlyposeError, match=r"held-out set 'test' is the same file as .* \(train/test leakage\)"):
+        build(_split_recipe(tmp_path, "labels/*.txt", "labels/lowlight_*.txt"), tmp_path / "b2")
+    link = tmp_path / "manipal-part"
+    link.symlink_to(sample_dir() / "manipal_uav/test")
+    with pytest.raises(FlyposeError, match=r"the same file as .* \(train/test leakage\)"):
+        build(_split_recipe(tmp_path, "labels/*.txt", "labels/lowlight_*.txt", train_root=str(link)), tmp_path / "b3")
+    # listed under a split it is not, by its name or through a link: refused, saying how to split
+    for root in (None, str(link)):
+        with pytest.raises(FlyposeError, match=r"whose name says split 'test'; list it as 'test'.*two source names"):
+            load_recipe(_split_recipe(tmp_path, "labels/[0-9]*.txt", "labels/lowlight_*.txt", train_root=root,
+                                      train_split="train"))

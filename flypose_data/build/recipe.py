@@ -103,11 +103,17 @@ def load_recipe(path: str | Path, check_roots: bool = True) -> Recipe:
             if root is None:
                 raise fail(["sources", i], f"source {name!r} split {split!r} has no root")
             resolved = resolve_root(root, base)
+            # the split an image is labelled with is the one its files are: the root's name, and
+            # the name of what a link points to, may not say another
             named = split_in_name(card, resolved)
+            if named is None:
+                named = split_in_name(card, resolved.resolve())
             if named is not None and named != split:
                 raise fail(["sources", i, "splits" if "root" in spec else "root"],
-                           f"the root of {name}:{split} is {root!r}, whose name says split {named!r}; "
-                           f"list it as {named!r}, or fix the root")
+                           f"the root of {name}:{split} is {root!r}, whose name says split {named!r}; list it "
+                           f"as {named!r}, or fix the root. To train on part of a split and test on the rest, "
+                           f"list the split twice under two source names, each with its own 'annotations:' glob "
+                           f"(docs/build.md, 'One source split between sets')")
             if check_roots and not resolved.exists():
                 line = locate(["sources", i, "splits" if "root" in spec else "root"])
                 missing.append(f"{f'line {line}: ' if line else ''}source root {root!r} of {name}:{split} "
