@@ -4,7 +4,6 @@ format: coco_json
 modality: rgb
 pose: true
 splits: [train2017, val2017]
-default_split: val2017
 layout:
   description: |
     SOURCE is the COCO root:

@@ -3,7 +3,6 @@ title: COCO 2017 instances, person boxes only
 format: coco_json
 modality: rgb
 splits: [train2017, val2017]
-default_split: val2017
 layout:
   description: |
     SOURCE is the COCO root:

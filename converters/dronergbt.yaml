@@ -3,7 +3,6 @@ title: DroneRGBT (RGB-T crowd counting)
 format: points_xml
 modality: rgb
 splits: [Train, Test]
-default_split: Test
 layout:
   description: |
     SOURCE is one split folder, e.g. DroneRGBT/Test/:

@@ -3,7 +3,6 @@ title: HERIDAL
 format: voc_xml
 modality: rgb
 splits: [train, test]
-default_split: test
 layout:
   description: |
     SOURCE is one split folder of the original release, e.g. heridal/testImages/:

@@ -3,7 +3,6 @@ title: HIT-UAV (normal_json, axis-aligned boxes)
 format: coco_json
 modality: thermal
 splits: [train, val, test]
-default_split: val
 layout:
   description: |
     SOURCE is the normal_json/ folder:

@@ -3,7 +3,6 @@ title: HIT-UAV (normal_xml, Pascal VOC)
 format: voc_xml
 modality: thermal
 splits: [train, val, trainval, test]
-default_split: val
 layout:
   description: |
     SOURCE is the normal_xml/ folder:

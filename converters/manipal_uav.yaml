@@ -3,7 +3,6 @@ title: Manipal-UAV Person Dataset
 format: yolo_txt
 modality: rgb
 splits: [train, val, test]
-default_split: test
 layout:
   description: |
     SOURCE is one split folder. The public excerpt ships

@@ -3,7 +3,6 @@ title: Okutama-Action
 format: okutama_txt
 modality: rgb
 splits: [train, test]
-default_split: train
 layout:
   description: |
     SOURCE is the frames folder of one split, e.g. TrainSetFrames/:

@@ -3,7 +3,6 @@ title: SeaDronesSee Object Detection v2
 format: coco_json
 modality: rgb
 splits: [train, val]
-default_split: val
 layout:
   description: |
     SOURCE is the dataset root:

@@ -3,7 +3,6 @@ title: TinyPerson
 format: coco_json
 modality: rgb
 splits: [train, test]
-default_split: test
 layout:
   description: |
     SOURCE is tiny_set/ as extracted from tiny_set.zip:

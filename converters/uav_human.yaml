@@ -5,7 +5,6 @@ status: presumed
 modality: rgb
 pose: true
 splits: [train, test]
-default_split: test
 layout:
   description: |
     PRESUMED layout: the per-frame pose annotation format of UAV-Human is not publicly

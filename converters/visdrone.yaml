@@ -3,7 +3,6 @@ title: VisDrone2019-DET
 format: visdrone_txt
 modality: rgb
 splits: [train, val, test-dev]
-default_split: val
 layout:
   description: |
     SOURCE is one split folder as shipped, e.g. VisDrone2019-DET-val/:

@@ -4,7 +4,6 @@ format: coco_json
 status: presumed
 modality: rgb
 splits: [train, val, test]
-default_split: test
 layout:
   description: |
     PRESUMED layout: the VTSaR archive's format is not publicly documented. This card assumes

@@ -3,7 +3,6 @@ title: VTUAV-det (RGBT tiny person detection)
 format: coco_json
 modality: thermal
 splits: [train, val]
-default_split: val
 layout:
   description: |
     SOURCE is VTUAV-det/:

@@ -24,6 +24,13 @@ os.environ.setdefault("FIFTYONE_DO_NOT_TRACK", "true")
 
 DATA = Path(__file__).parent / "data"
 
+# A split of each card that the generated layouts use (cards name no default split: a default
+# would label a source's images with a split in silence)
+A_SPLIT = {"coco_keypoints": "val2017", "coco_person": "val2017", "dronergbt": "Test", "heridal": "test",
+           "hit_uav": "val", "hit_uav_xml": "val", "manipal_uav": "test", "okutama_action": "train",
+           "seadronessee": "val", "tinyperson": "test", "uav_human": "test", "visdrone": "val", "vtsar": "test",
+           "vtuav_det": "val"}
+
 
 def write_image(path: Path, width: int, height: int, channels: int = 3) -> Path:
     """A small-entropy image with a real header of the given size."""

@@ -16,7 +16,7 @@ from flypose_data.cli import main
 from flypose_data.convert.split import convert, write_result
 from flypose_data.utils.errors import StrictModeError
 
-from .conftest import write_image
+from .conftest import A_SPLIT, write_image
 
 
 def visdrone_root(tmp_path: Path, files: dict[str, bytes], size=(100, 80)) -> Path:
@@ -223,7 +223,7 @@ def test_garbage_never_tracebacks(tmp_path, card_name, garbage):
     from flypose_data.utils.errors import FlyposeError
 
     card = load_card(card_name)
-    split = card.default_split
+    split = A_SPLIT[card_name]
     pattern = card.layout["annotations"][0].format(split=split)
     name = pattern.replace("*", "x")
     target = tmp_path / "src" / name
@@ -425,3 +425,20 @@ def test_every_reader_reports_images_that_are_not_there_the_same_way(tmp_path):
     assert [ln.split(":")[1].strip() for ln in lines] == ["hit_uav", "visdrone"], lines  # one per source, not 'present'
     assert lines[0].startswith(f"warning: hit_uav:train: {n_hit} image(s) not found under ")
     assert f"{n_vis} dropped with their objects" in lines[1]
+
+
+def test_a_card_names_no_default_split(tmp_path):
+    """Issue 36: `default_split` was in every card and meant nothing to convert. It is gone: a card
+    that still says it is refused naming the key, and a SOURCE whose name names no split asks."""
+    from flypose_data.sources.cards import card_names
+    from flypose_data.utils.errors import FlyposeError
+
+    assert all("default_split" not in load_card(name).data for name in card_names())
+    card = tmp_path / "card.yaml"
+    card.write_text((Path(load_card("manipal_uav").path)).read_text() + "default_split: test\n")
+    with pytest.raises(FlyposeError, match="'default_split' was unexpected"):
+        load_card(card)
+    (tmp_path / "src/labels").mkdir(parents=True)
+    (tmp_path / "src/labels/a.txt").write_text("0 0.5 0.5 0.1 0.1\n")
+    with pytest.raises(FlyposeError, match="which split of manipal_uav is this.*pass --split"):
+        convert(load_card("manipal_uav"), tmp_path / "src")

@@ -12,7 +12,7 @@ from flypose_data.convert.split import convert
 from flypose_data.utils.errors import FlyposeError
 from flypose_data.sources.generic import generic_card
 
-from .conftest import write_image
+from .conftest import A_SPLIT, write_image
 from .test_convert_real import load_in_pycocotools
 
 
@@ -135,7 +135,7 @@ def test_coco_family_cards(tmp_path, card_name, ann_rel, img_dir):
             a["keypoints"] = kpts
     coco_file(root / ann_rel, [(3, "f.jpg", 100, 100)], anns, [(1, "person"), (2, "car")])
     write_image(root / img_dir / "f.jpg", 100, 100)
-    result = convert(load_card(card_name), root, split=load_card(card_name).default_split)
+    result = convert(load_card(card_name), root, split=A_SPLIT[card_name])
     assert [a["iscrowd"] for a in result.coco["annotations"]] == [0, 1]
     assert result.ledger.dropped_by_reason == {"non_person_class": 1}
     assert result.layout.images_root == root / img_dir

@@ -29,7 +29,7 @@ from flypose_data.release.build import build_release
 from flypose_data.sources.synthetic import person_set
 from flypose_data.quality.validate import Report, validate, validate_file
 
-from .conftest import DATA
+from .conftest import A_SPLIT, DATA
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE_RECIPE = REPO / "recipes" / "sample.yaml"
@@ -169,7 +169,7 @@ def test_real_boxes_inside_the_image_are_not_clipped(manipal_split, hit_uav_xml)
         assert "clipped" not in a["attributes"]
         assert a["bbox"] == raw[a["attributes"]["source_id"]]
     for card, root in (("manipal_uav", manipal_split), ("hit_uav_xml", hit_uav_xml)):
-        res = convert(load_card(card), root, split=load_card(card).default_split).coco
+        res = convert(load_card(card), root, split=A_SPLIT[card]).coco
         sizes = {im["id"]: (im["width"], im["height"]) for im in res["images"]}
         for a in res["annotations"]:
             x, y, w, h = a["bbox"]

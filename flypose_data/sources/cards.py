@@ -41,10 +41,6 @@ class DatasetCard:
         return self.data["splits"]
 
     @property
-    def default_split(self) -> str:
-        return self.data.get("default_split", self.splits[0])
-
-    @property
     def layout(self) -> dict[str, Any]:
         return self.data["layout"]
 
@@ -119,8 +115,6 @@ def load_card(name_or_path: str | Path) -> DatasetCard:
                 "(or pass a card file path, or use 'convert generic')")
     data = read_checked_yaml(path, "dataset-card")
     card = DatasetCard(data=data, sha256=sha256_bytes(path.read_bytes()), path=path)
-    if card.default_split not in card.splits:
-        raise FlyposeError(f"{path}: default_split {card.default_split!r} is not in splits")
     _check_pattern(card, path)
     return card
 
