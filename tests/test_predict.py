@@ -499,3 +499,27 @@ def test_read_ahead_keeps_order_raises_in_place_and_closes_its_source():
     assert next(early) == 0
     early.close()  # the consumer stops: the reader stops and the source is closed
     assert closed == [True]
+
+
+def test_predict_that_keeps_nothing_says_how_many_fell_below_and_the_highest_score(sample, tmp_path):
+    """Issue 36: at the default --det-threshold (0.7) a barely trained detector keeps nothing;
+    predict says how many detections fell below and the highest score (the same as a threshold-0
+    run's best), records both in the frames file, and eval's empty-results warning repeats them."""
+    runner = CliRunner()
+    gt = sample / "test-visdrone.json"
+    out, everything = tmp_path / "r.json", tmp_path / "all.json"
+    res = runner.invoke(main, ["predict", str(gt), "--detector", str(TRAINED), "--det-size", "320", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    assert json.loads(out.read_text()) == []
+    res0 = runner.invoke(main, ["predict", str(gt), "--detector", str(TRAINED), "--det-size", "320",
+                                "--det-threshold", "0", "--nms", "1", "-o", str(everything)])
+    assert res0.exit_code == 0 and "fell below" not in res0.output
+    kept = json.loads(everything.read_text())
+    frames = len(json.loads(gt.read_text())["images"])
+    best = max(r["score"] for r in kept)
+    below = json.loads((tmp_path / "r.frames.json").read_text())["below_threshold"]
+    assert below["detections"] == len(kept) == 30 * frames and abs(below["highest_score"] - best) < 1e-6
+    assert (f"warning: no detection scored 0.7 or more (--det-threshold): {30 * frames} fell below it in {frames} "
+            f"frame(s), the highest scoring {best:.4f}") in res.stderr
+    res = runner.invoke(main, ["eval", str(gt), str(out), "--type", "bbox"])
+    assert res.exit_code == 0 and f"predict kept none of {30 * frames} detection(s)" in res.output, res.output

@@ -57,6 +57,7 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
     res = predict(source, detector, pose, images_root=images_root, det_threshold=det_threshold, nms_iou=nms_iou,
                   kpt_threshold=kpt_threshold, max_frames=max_frames, render=render_out, convention=convention)
     warn([f"frame {f['id']} not predicted: {f['error']}" for f in res.frames if "error" in f])
+    warn([line for line in [res.nothing_kept_line(det_threshold)] if line])
     # The two files belong together: the previous run's frames file goes first, so a kill between
     # the writes never leaves it beside these results, and the new one records the results' hash.
     frames_path.unlink(missing_ok=True)
@@ -64,7 +65,9 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
     atomic_write_bytes(output, results_bytes)
     # res.meta: a COCO source's set identity (core.identity), so consumers can tell which set these are about
     write_json(frames_path, {"source": source, "frames": res.frames, "dropped_frames": res.dropped_frames,
-                             "results_sha256": hashlib.sha256(results_bytes).hexdigest(), **res.meta}, indent=True)
+                             "results_sha256": hashlib.sha256(results_bytes).hexdigest(),
+                             **({"det_threshold": det_threshold, "below_threshold": res.below_threshold}
+                                if detector is not None else {}), **res.meta}, indent=True)
     done = sum(1 for f in res.frames if "error" not in f)
     fps = done / res.seconds if res.seconds else 0.0
     behind = f", {res.dropped_frames} stream frame(s) dropped while behind" if res.dropped_frames else ""

@@ -43,6 +43,18 @@ class Prediction:
     seconds: float = 0.0
     kind: str = "bbox"
     meta: dict[str, Any] = field(default_factory=dict)   # a COCO source's set identity (core.identity)
+    # the detector's outputs under --det-threshold: how many, and the highest score among them
+    below_threshold: dict[str, Any] = field(default_factory=lambda: {"detections": 0, "highest_score": None})
+
+    def nothing_kept_line(self, det_threshold: float) -> str | None:
+        """One line when the detector ran and no detection reached the threshold, else None."""
+        below = self.below_threshold
+        if self.results or not below["detections"]:
+            return None
+        frames = sum(1 for f in self.frames if "error" not in f)
+        return (f"no detection scored {det_threshold:g} or more (--det-threshold): {below['detections']} fell below it "
+                f"in {frames} frame(s), the highest scoring {below['highest_score']:.4f}; lower --det-threshold to "
+                "keep them")
 
 
 def is_stream(source: str) -> bool:
@@ -242,6 +254,7 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
     stop = {"now": False}
     previous = signal.signal(signal.SIGINT, lambda *_: stop.update(now=True)) if is_stream(str(source)) else None
     dropped = [0]
+    below: dict[str, Any] = {"detections": 0, "highest_score": None}
     about: dict[str, Any] = {}
     t0 = time.perf_counter()
     try:
@@ -255,7 +268,7 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
                 continue
             h, w = frame.image.shape[:2]
             if detector is not None:
-                boxes, scores = _detections(detector, frame.image, det_threshold, nms_iou, convention)
+                boxes, scores = _detections(detector, frame.image, det_threshold, nms_iou, convention, below)
             else:
                 boxes = np.asarray(frame.boxes or [], np.float64).reshape(-1, 4)
                 scores = np.ones(len(boxes))
@@ -278,15 +291,20 @@ def predict(source: str | Path, detector=None, pose=None, *, images_root: str | 
         raise FlyposeError(f"{source}: no frame could be read ({len(bad)} bad: "
                            + "; ".join(f["error"] for f in bad[:5]) + ("; ..." if len(bad) > 5 else "") + ")")
     return Prediction(results, frames, dropped_frames=dropped[0], seconds=time.perf_counter() - t0,
-                      kind="keypoints" if pose else "bbox", meta=about)
+                      kind="keypoints" if pose else "bbox", meta=about, below_threshold=below)
 
 
 def _detections(detector, image: np.ndarray, det_threshold: float, nms_iou: float | None,
-                convention: str) -> tuple[np.ndarray, np.ndarray]:
-    """The detector's person boxes (xywh) and scores after the threshold, clipping and NMS, best first."""
+                convention: str, below: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The detector's person boxes (xywh) and scores after the threshold, clipping and NMS, best
+    first; `below` counts those under the threshold and keeps the highest of their scores."""
     h, w = image.shape[:2]
     xyxy, scores = detector(image)
     keep = scores >= det_threshold
+    if below is not None and not keep.all():
+        below["detections"] += int((~keep).sum())
+        best = float(scores[~keep].max())
+        below["highest_score"] = best if below["highest_score"] is None else max(below["highest_score"], best)
     xyxy, scores = xyxy[keep], scores[keep]
     if convention == "flypose-reference":  # the authors' clipping, NMS order, and boxes outside kept
         from .reference import postprocess_boxes

@@ -720,9 +720,26 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
                          owned=isinstance(results, (str, Path)), keep=None if cat is None else {cat["id"]},
                          warnings=warnings)
     if not dets:
-        warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)")
+        warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)"
+                        + (_why_empty(Path(results)) if isinstance(results, (str, Path)) else ""))
     _add_results(loaded, dets, iou_type, n_kpts, caps[-1], warnings)
     return _Inputs(loaded, caps, kpt_sigmas, warnings, cat, about)
+
+
+def _why_empty(results: Path) -> str:
+    """What `predict` recorded beside an empty results file (RESULTS.frames.json) about the
+    detections under its threshold, as the end of a warning; '' when it recorded nothing."""
+    import orjson
+
+    frames = results.with_name(results.stem + ".frames.json")
+    try:
+        below = orjson.loads(frames.read_bytes()).get("below_threshold") or {}
+    except (OSError, orjson.JSONDecodeError, AttributeError):
+        return ""
+    if not below.get("detections"):
+        return ""
+    return (f"; {frames.name}: predict kept none of {below['detections']} detection(s), all under its "
+            f"--det-threshold, the highest scoring {below['highest_score']:.4f}")
 
 
 @gc_paused()
