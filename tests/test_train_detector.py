@@ -400,3 +400,41 @@ def test_export_yolo_val_is_its_own_list_and_its_absence_is_said(sample, tmp_pat
     assert all((out / "labels" / f"{Path(p).stem}.txt").is_file() for p in val)
     res = CliRunner().invoke(main, ["export", "yolo", str(sample / "train.json"), "-o", str(tmp_path / "n")])
     assert res.exit_code == 0 and "no --val given: data.yaml's val is the training list" in res.output
+
+
+def test_training_output_is_one_line_per_epoch_and_one_table(sample, tmp_path):
+    """Issue 36: a job log (no terminal) gets one line per epoch with its mean loss and pace, no
+    transformers line about torchvision, and the best epoch's table once at the end (not a path
+    per epoch). Run as a user runs it: its own process, output captured as a pipe."""
+    import subprocess
+    import sys
+
+    config = _config(tmp_path, sample, epochs=3, max_steps=None)
+    proc = subprocess.run([sys.executable, "-m", "flypose_data.cli", "train", "detector", str(config)],
+                          capture_output=True, text=True, stdin=subprocess.DEVNULL, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    out = (proc.stdout + proc.stderr).splitlines()
+    assert not [ln for ln in out if "torchvision" in ln or ln.startswith("table ")], out
+    epochs = [ln for ln in out if ln.startswith("epoch ")]
+    assert [ln.split(" done")[0] for ln in epochs] == ["epoch 1/3", "epoch 2/3", "epoch 3/3"], out
+    assert all(" mean loss " in ln and " s/step, weighted AP " in ln for ln in epochs)
+    best = json.loads((tmp_path / "run/checkpoints/best/best.json").read_text())["epoch"]
+    header = [i for i, ln in enumerate(out) if ln.startswith("the best epoch's table")]
+    assert len(header) == 1 and f"(epoch {best}, checkpoints/best)" in out[header[0]]
+    table = (tmp_path / f"run/epoch-{best:03d}/table.md").read_text().rstrip().splitlines()
+    assert out[header[0] + 1: header[0] + 1 + len(table)] == table
+    assert sum(ln.startswith("| **weighted average**") for ln in out) == 1
+
+
+def test_a_long_epoch_also_says_where_it_is_once_a_minute(sample, tmp_path, monkeypatch):
+    """Inside an epoch a line comes only when LINE_EVERY_S (60 s) has passed since the last one:
+    with it at 0 every batch but the epoch's last says one."""
+    from flypose_data.train import loop
+
+    monkeypatch.setattr(loop, "LINE_EVERY_S", 0.0)
+    config = _config(tmp_path, sample, epochs=1, max_steps=None)
+    res = CliRunner().invoke(main, ["train", "detector", str(config)])
+    assert res.exit_code == 0, res.output
+    n = len(json.loads((sample / "train.json").read_text())["images"]) // 2 + 1
+    inside = [ln for ln in res.output.splitlines() if ln.startswith("epoch 1/1, batch")]
+    assert len(inside) == n - 1 and inside[0].startswith("epoch 1/1, batch 1/"), res.output

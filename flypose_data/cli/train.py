@@ -34,10 +34,28 @@ def _train(kind: str, config: Path, resume: bool, eval_only: bool) -> None:
                    f"complete); log {res.log}")
     else:
         click.echo(f"trained {res.steps} steps, {res.epochs} epoch(s) complete; log {res.log}")
-    for t in res.tables:
-        click.echo(f"table {t}")
+    if res.tables:
+        click.echo(f"tables of {len(res.tables)} evaluation(s): {res.tables[0].parent.parent}/epoch-NNN/table.md")
+    table, title = _final_table(res, eval_only)
+    if table is not None:
+        click.echo(f"\n{title}: {table}\n{table.read_text(encoding='utf-8').rstrip()}")
     if res.best_score is not None and not eval_only:
         click.echo(f"best weighted AP {res.best_score:.4f}: {res.output / 'checkpoints' / 'best'}")
+
+
+def _final_table(res, eval_only: bool) -> tuple[Path | None, str]:
+    """The one table a run ends with: the best epoch's (the checkpoint a user exports), or the
+    starting model's with --eval-only."""
+    if eval_only or res.best_score is None:
+        return (res.tables[-1], "the table") if res.tables else (None, "")
+    from ..utils.io import read_json
+
+    best = res.output / "checkpoints" / "best" / "best.json"
+    epoch = read_json(best).get("epoch") if best.is_file() else None
+    table = res.output / f"epoch-{epoch:03d}" / "table.md" if isinstance(epoch, int) else None
+    if table is None or not table.is_file():
+        return (res.tables[-1], "the last evaluation's table") if res.tables else (None, "")
+    return table, f"the best epoch's table (epoch {epoch}, checkpoints/best)"
 
 
 _RESUME = click.option("--resume", is_flag=True, help="Continue the run in the config's output folder from checkpoints/last.")

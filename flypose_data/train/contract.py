@@ -39,12 +39,10 @@ def image_processor(contract: dict[str, Any]):
     """The Hugging Face image processor matching `contract`."""
     h, w = contract["input_size"]
     if contract["kind"] == "detector":
-        from transformers import RTDetrImageProcessor
-
+        RTDetrImageProcessor = _quiet_import("RTDetrImageProcessor")
         return RTDetrImageProcessor(size={"height": h, "width": w}, do_resize=True, do_rescale=True,
                                     rescale_factor=contract["scale"], do_normalize=False, do_pad=False)
-    from transformers import VitPoseImageProcessor
-
+    VitPoseImageProcessor = _quiet_import("VitPoseImageProcessor")
     return VitPoseImageProcessor(size={"height": h, "width": w}, do_rescale=True, rescale_factor=contract["scale"],
                                  do_normalize=True, image_mean=contract["mean"], image_std=contract["std"])
 
@@ -77,3 +75,18 @@ def read_contract(path: str | Path) -> dict[str, Any] | None:
         meta = {p.key: p.value for p in model.metadata_props}
         return json.loads(meta["flypose"]) if "flypose" in meta else None
     return None
+
+
+def _quiet_import(name: str):
+    """transformers' image processor class `name`. Without torchvision (this project installs
+    none: see the README) transformers falls back to the PIL one of the same behaviour and says so
+    on the log; the saved config names the class either backend loads, so the line is noise."""
+    import transformers
+    from transformers.utils import logging as hf_logging
+
+    level = hf_logging.get_verbosity()
+    hf_logging.set_verbosity_error()
+    try:
+        return getattr(transformers, name)
+    finally:
+        hf_logging.set_verbosity(level)

@@ -137,6 +137,9 @@ class EMA:
                     ema_v.copy_(v)
 
 
+LINE_EVERY_S = 60.0  # a progress line inside an epoch, without a terminal, at most this often
+
+
 @dataclass
 class TrainResult:
     output: Path
@@ -283,7 +286,7 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
     epochs_done = start_epoch
     done = cfg.max_steps is not None and step >= cfg.max_steps
     per_epoch = len(loader)
-    every = max(1, min(50, per_epoch // 4 or 1))  # progress lines when there is no terminal to draw a bar on
+    # without a terminal to draw a bar on: one line per epoch, and one a minute inside a long one
     with open(log_path, "a", encoding="utf-8") as log:
         for epoch in range(start_epoch, cfg.epochs):
             if done:
@@ -298,7 +301,8 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
             skip_batches = 0
             bar = tqdm(batches, desc=f"epoch {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False,
                        initial=batches_done, total=per_epoch)
-            t0 = time.perf_counter()
+            t0 = epoch_start = said_at = time.perf_counter()
+            loss_sum, steps_in_epoch = 0.0, 0  # a tensor once summed: no device sync per step
             skipped: list[str] = []
             seen: list[int] = []
             for batch, damaged, indices in bar:
@@ -328,10 +332,14 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                     log.write(json.dumps(entry) + "\n")
                     log.flush()
                     bar.set_postfix(loss=f"{entry['loss']:.3f}")
-                if not progress and say is not None and accelerator.is_main_process and step % every == 0:
+                loss_sum, steps_in_epoch = loss_sum + loss.detach(), steps_in_epoch + 1
+                now = time.perf_counter()
+                if (not progress and say is not None and accelerator.is_main_process and now - said_at >= LINE_EVERY_S
+                        and batches_done < per_epoch):
                     say(f"epoch {epoch + 1}/{cfg.epochs}, batch {batches_done}/{per_epoch}, step {step}: "
-                        f"loss {float(loss.detach()):.4f} ({time.perf_counter() - t0:.2f} s/step)")
-                t0 = time.perf_counter()
+                        f"loss {float(loss.detach()):.4f} ({now - t0:.2f} s/step)")
+                    said_at = now
+                t0 = now
                 if cfg.max_steps is not None and step >= cfg.max_steps:
                     done = True
                     break
@@ -361,8 +369,10 @@ def run_training(task: Task, resume: bool = False, progress: bool = False, eval_
                                           **({"partial_epoch": True} if inside else {})}) + "\n")
                     log.flush()
                 if say is not None and not progress:
+                    pace = (f", mean loss {float(loss_sum) / steps_in_epoch:.4f}, "
+                            f"{(time.perf_counter() - epoch_start) / steps_in_epoch:.2f} s/step" if steps_in_epoch else "")
                     say(f"epoch {epoch + 1}/{cfg.epochs} {'stopped at max_steps' if inside else 'done'}: step {step}"
-                        + (f", weighted AP {score:.4f}" if score is not None else ""))
+                        + pace + (f", weighted AP {score:.4f}" if score is not None else ""))
                 # where a resume starts: the next epoch, or this one's next batch in the same order
                 saved = dict(optimizer=optimizer, scheduler=scheduler, generator=epoch_generator if inside else
                              generator.get_state(), ema=ema, raw=raw, step=step,
