@@ -50,7 +50,8 @@ def server(tmp_path_factory):
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     info = dict(line.split(" ", 1) for line in out.stdout.strip().splitlines())
-    info.update(root=root, example=root / "example", password=(data / "password").read_text())
+    info.update(root=root, example=root / "example", password=(data / "password").read_text(),
+                log=data / "server.log")
     try:
         yield info
     finally:
@@ -682,3 +683,23 @@ def test_push_sets_up_two_annotators_per_task_for_agreement(env, tmp_path):
     assert proj.maximum_annotations == 2 and proj.show_collab_predictions
     preds = [p for t in ls.tasks.list(project=proj.id) for p in ls.predictions.list(task=t.id)]
     assert preds and all(r["from_name"] == "box" for p in preds for r in p.result)
+
+
+def test_push_and_pull_ask_for_no_page_past_the_last(env, tmp_path):
+    """Issue 36: the SDK's lists ask for pages until one comes back empty, and Label Studio logs
+    an "Invalid page" traceback for each; push (a new and an existing project) and pull read
+    only the pages there are."""
+    log = Path(env["log"])
+    start = log.stat().st_size
+    _push_predictions(env, tmp_path, "no-page-past-the-last")
+    res = _invoke(["annotate", "push", str(tmp_path / "tasks.json"), "--url", env["url"],
+                   "--project", "no-page-past-the-last"])
+    assert res.exit_code == 0 and "6 already there" in res.output, res.output
+    res = _invoke(["annotate", "pull", "--url", env["url"], "--project", "no-page-past-the-last",
+                   "--base", str(env["example"] / "annotations.json"), "-o", str(tmp_path / "c.json")])
+    assert res.exit_code == 0, res.output
+    with open(log, "rb") as fh:
+        fh.seek(start)
+        written = fh.read().decode("utf-8", "replace")
+    assert "GET /api/projects/" in written or "/api/projects" in written, written[-2000:]  # its requests are logged
+    assert "Invalid page" not in written, written[-3000:]

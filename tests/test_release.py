@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 import zipfile
+from pathlib import Path
 
 import pytest
 import yaml
@@ -339,3 +340,107 @@ def test_release_verify_of_a_non_utf8_sha256sums_is_a_damaged_release(fixture, t
     sums.write_bytes(sums.read_bytes() + b"\xff\xfe  junk\n")
     res = CliRunner().invoke(main, ["release", "verify", str(built.folder)])
     assert res.exit_code == 1 and "SHA256SUMS is damaged" in res.output, res.output
+
+
+def _any_set_release(tmp_path, version: str = "1.0.0", **changes) -> Path:
+    """A release.yaml for a set that is not FlyPose-104: no images_file, no expected counts."""
+    meta = yaml.safe_load((REPO / "FlyPose-104/release.yaml").read_text())
+    for key in ("images_file", "expected", "images"):
+        meta.pop(key, None)
+    meta.update(name="aerial-sample", version=version, description="The bundled sample's aerial test set.", **changes)
+    path = tmp_path / "meta" / "release.yaml"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copy(REPO / "FlyPose-104/DATASHEET.template.md", path.parent)
+    path.write_text(yaml.safe_dump(meta, sort_keys=False))
+    return path
+
+
+def test_a_release_of_any_set_from_a_pulled_copy_of_a_built_set(built_sample, tmp_path):
+    """Issue 36: a set whose images lie in several roots, in a file outside its build (as `annotate
+    pull` writes one), released with --images BUILD_DIR (no --link tree); images without the
+    FlyPose-104 attributes keep them absent, in annotations.json, the datasheet, Croissant and the
+    Hub rows, and the build says which are missing; verify names the checks that ran; the diff of
+    two versions names each box by its release id and its input id (the pulled set's)."""
+    import mlcroissant as mlc
+
+    pulled = tmp_path / "corrected.json"
+    coco = json.loads((built_sample / "test-aerial.json").read_text())
+    pulled.write_text(json.dumps(coco))
+    roots = {p.split("/")[0] for p in (im["file_name"] for im in coco["images"])}
+    assert len(roots) > 1  # several sources, so several image roots
+    release = _any_set_release(tmp_path)
+    res = CliRunner().invoke(main, ["release", "build", str(release), "--annotations", str(pulled), "-o",
+                                    str(tmp_path / "dist")])
+    assert res.exit_code == 2 and "pass --images DIR: their folder, or the build folder" in res.output, res.output
+    res = CliRunner().invoke(main, ["release", "build", str(release), "--annotations", str(pulled), "--images",
+                                    str(built_sample), "-o", str(tmp_path / "dist"), "--hub"])
+    assert res.exit_code == 0, res.output
+    n = len(coco["images"])
+    for key in ("collection", "background", "viewpoint"):
+        assert f"warning: {n} of {n} image(s) have no {key}: absent in the release" in res.output
+    folder = tmp_path / "dist/aerial-sample-v1.0.0"
+    out = json.loads((folder / "annotations.json").read_text())
+    assert not any({"collection", "background", "viewpoint"} & set(im["attributes"]) for im in out["images"])
+    had_alt = [im["attributes"].get("altitude_m") for im in sorted(coco["images"], key=lambda im: im["file_name"])]
+    assert [im["attributes"].get("altitude_m") for im in out["images"]] == had_alt  # absent stays absent
+    sheet = (folder / "DATASHEET.md").read_text()
+    assert f"| not recorded | {n} |" in sheet and f"| not recorded | {had_alt.count(None)} |" in sheet
+    images = list(mlc.Dataset(jsonld=str(folder / "croissant.json")).records("images"))
+    assert len(images) == n
+    from datasets import load_dataset
+
+    rows = load_dataset(str(tmp_path / "dist/aerial-sample-v1.0.0-hub"), split="test")
+    assert rows["viewpoint"] == [None] * n and rows["altitude_m"] == had_alt
+
+    res = CliRunner().invoke(main, ["release", "verify", str(folder)])
+    assert res.exit_code == 0 and f"{folder}: OK (5 check(s) ran)" in res.output, res.output
+    assert "checked: SHA256SUMS" in res.output and "croissant.json loaded by mlcroissant" in res.output
+
+    edited = json.loads(pulled.read_text())
+    a = edited["annotations"][3]
+    old_id, a["id"] = a["id"], max(x["id"] for x in edited["annotations"]) + 1  # as pull names a redrawn box
+    a["bbox"] = [a["bbox"][0] + 1.0, *a["bbox"][1:]]
+    pulled.write_text(json.dumps(edited))
+    res = CliRunner().invoke(main, ["release", "build", str(_any_set_release(tmp_path, "1.0.1")), "--annotations",
+                                    str(pulled), "--images", str(built_sample), "-o", str(tmp_path / "dist")])
+    assert res.exit_code == 0, res.output
+    d = diff_releases(folder, tmp_path / "dist/aerial-sample-v1.0.1")
+    [change] = d["annotations_changed"]
+    assert (change["old_input_id"], change["new_input_id"]) == (old_id, a["id"])
+    res = CliRunner().invoke(main, ["release", "diff", str(folder), str(tmp_path / "dist/aerial-sample-v1.0.1")])
+    assert f"(input {old_id}), now {change['new_id']} (input {a['id']}): box x" in res.output, res.output
+
+
+def test_release_verify_without_mlcroissant_is_not_ok(small_release, monkeypatch):
+    """Issue 36: a check that did not run is not passed: verify names it and exits 1."""
+    from flypose_data.release import verify
+
+    monkeypatch.setattr(verify, "croissant_available", lambda: False)
+    res = _verify_cli(small_release.folder)
+    assert res.exit_code == 1, res.output
+    assert "not checked: croissant.json loaded by mlcroissant: not installed" in res.output
+    assert "NOT FULLY CHECKED (4 check(s) ran, 1 did not)" in res.output and "problem" not in res.output
+
+
+def test_images_csv_cells_may_be_empty_and_columns_left_out(fixture, tmp_path):
+    """An empty cell is an attribute not known (absent), a column left out the same for every
+    image; a value that is there is still checked."""
+    csv_path = fixture["release"].parent / "images.csv"
+    rows = [r.split(",") for r in csv_path.read_text().splitlines()]
+    rows[1][4] = ""                     # altitude_m of the first image: not known
+    csv_path.write_text("\n".join(",".join(r[:4] + [r[4]]) for r in rows) + "\n")
+    meta = load_release(fixture["release"])
+    first = rows[1][0]
+    assert "altitude_m" not in meta.attributes[first] and meta.attributes[first]["viewpoint"] == rows[1][3]
+    csv_path.write_text("\n".join(",".join([r[0], r[2]]) for r in rows) + "\n")  # file_name, background
+    assert set(load_release(fixture["release"]).attributes[first]) == {"background"}
+    rows[2][3] = "sideways"
+    csv_path.write_text("\n".join(",".join(r) for r in rows) + "\n")
+    with pytest.raises(FlyposeError, match="line 3: viewpoint must be top-down or oblique, not 'sideways'"):
+        load_release(fixture["release"])
+    data = yaml.safe_load(fixture["release"].read_text())  # the expected altitude range needs every altitude
+    rows[2][3] = "oblique"
+    csv_path.write_text("\n".join(",".join(r) for r in rows) + "\n")
+    assert "altitude_m" in data["expected"]
+    with pytest.raises(FlyposeError, match="1 image\\(s\\) have no altitude_m; add them, or drop 'expected.altitude_m'"):
+        build_release(fixture["release"], fixture["annotations"], fixture["images"], tmp_path / "dist")

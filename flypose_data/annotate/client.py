@@ -124,12 +124,32 @@ def connect(url: str, token: str) -> Server:
     return server
 
 
+def every_item(pager: Any) -> list:
+    """Every item of one of the SDK's paged lists, without asking for the page after the last:
+    the SDK asks until a page comes back empty, which Label Studio answers with a 404 "Invalid
+    page" and a traceback in its log. The last page is the one whose `next` is null (projects)
+    or after which the items reach `total` (tasks)."""
+    items: list = []
+    page = pager
+    while page is not None:
+        items += page.items or []
+        response = page.response
+        total = getattr(response, "total", None)
+        last = (getattr(response, "next", "unknown") is None or (total is not None and len(items) >= total)
+                or not page.items)
+        if last:
+            break
+        page = page.next_page()
+    return items
+
+
 def _normalised(config: str) -> str:
     return "".join(config.split())
 
 
 def find_project(server: Server, title: str) -> Any | None:
-    found = [p for p in server.call("list projects", lambda: list(server.client.projects.list())) if p.title == title]
+    found = [p for p in server.call("list projects", lambda: every_item(server.client.projects.list(page_size=100)))
+             if p.title == title]
     if len(found) > 1:
         raise FlyposeError(f"{server.url}: {len(found)} projects are named {title!r}; rename all but one")
     return found[0] if found else None
@@ -206,7 +226,8 @@ def push(server: Server, tasks: Sequence[dict], title: str, root: Path, annotato
         have: set = set()
     else:
         p = project(server, title)
-        there = server.call("list the project's tasks", lambda: list(server.client.tasks.list(project=p.id)))
+        there = server.call("list the project's tasks",
+                            lambda: every_item(server.client.tasks.list(project=p.id, page_size=100)))
         have = {task_key(t.data) for t in there}
         theirs = {t.data.get("flypose_base_images_sha256") for t in there} - {None}
         ours = {t["data"].get("flypose_base_images_sha256") for t in tasks}

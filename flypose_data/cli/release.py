@@ -33,8 +33,9 @@ def release_build_cmd(release_yaml, annotations, images_dir, dist, hub):
     left = len(built.released.findings) if built.released is not None else len(built.report.findings)
     fixed = (f"; the input had {len(built.report.findings)}, the build repaired "
              + ", ".join(f"{code} x{n}" for code, n in sorted(built.fixed.items()))) if built.fixed else ""
-    click.echo(f"{built.folder}: {s['images']} images, {s['persons']} persons, altitude "
-               f"{s['altitude_m']['min']:g}-{s['altitude_m']['max']:g} m "
+    alt = s["altitude_m"]
+    altitude = f"altitude {alt['min']:g}-{alt['max']:g} m" if alt["min"] is not None else "no altitudes"
+    click.echo(f"{built.folder}: {s['images']} images, {s['persons']} persons, {altitude} "
                f"({left} validation warning(s) in the released file{fixed})")
     click.echo(f"zip {built.zip_path}")
     if built.hub_folder is not None:
@@ -53,7 +54,11 @@ def release_verify_cmd(path):
         click.echo(f"  problem: {p}")
     for n in v.notes:
         click.echo(f"  note: {n}")
-    click.echo(f"{path}: {'OK' if v.ok else 'FAILED'} ({v.files} files checked)")
+    click.echo(f"  checked: {'; '.join(v.checks)}")
+    for n in v.not_run:
+        click.echo(f"  not checked: {n}")
+    verdict = "FAILED" if v.problems else "NOT FULLY CHECKED" if v.not_run else "OK"
+    click.echo(f"{path}: {verdict} ({len(v.checks)} check(s) ran{f', {len(v.not_run)} did not' if v.not_run else ''})")
     sys.exit(0 if v.ok else 1)
 
 

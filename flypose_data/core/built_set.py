@@ -81,6 +81,39 @@ class ImageFolder:
         return f"the images root {self.root}"
 
 
+class BuildImages:
+    """The images of every output set of one build, through its manifest's image roots: for a set
+    made from a built set (an `annotate pull`, a `--fix`ed file) that lies outside the build
+    folder, named `<source>/<split>/<file>` as the build named them. `--images BUILD_DIR`."""
+
+    def __init__(self, out_dir: str | Path):
+        self.out_dir = Path(out_dir)
+        refuse_interrupted_build(self.out_dir)
+        manifest = read_json(self.out_dir / MANIFEST)
+        self.roots: dict[str, Path] = {}
+        for out in (manifest.get("outputs", {}) if isinstance(manifest, dict) else {}).values():
+            if isinstance(out, dict):
+                self.roots.update({k: Path(v) for k, v in out.get("image_roots", {}).items()})
+        self.guard = RootGuard(*self.roots.values()) if self.roots else None
+
+    def path(self, file_name: str) -> Path | None:
+        rel = safe_relative(file_name)
+        if rel is None or rel != file_name:
+            return None
+        prefix, _ = split_merged_name(file_name)
+        if prefix not in self.roots:
+            raise FlyposeError(f"image {file_name!r}: no output set of {self.out_dir / MANIFEST} has the image root "
+                               f"{prefix!r} (its roots: {', '.join(sorted(self.roots)) or 'none'}); is this the "
+                               "build the set was made from?")
+        return Path(merged_image_path(self.roots, file_name))
+
+    def allows(self, path: Path) -> bool:
+        return self.guard is not None and self.guard.allows(path)
+
+    def describe(self) -> str:
+        return f"the image roots of {self.out_dir / MANIFEST}"
+
+
 class BuiltSet:
     """One output set of a build (`OUT_DIR` and a set name), with the real path of every image
     through the manifest's image roots, whether it was built plain, `--link` or `--copy`."""
@@ -195,9 +228,12 @@ def missing_images(persons: PersonSet, images: ImageLocator, what: str, conseque
 
 
 def locate_images(dataset: str | Path | None, images_root: str | Path | None) -> ImageLocator | None:
-    """The images of `dataset`: under `images_root` when one is given, else through the manifest
-    when `dataset` is a built set's file, else None."""
+    """The images of `dataset`: under `images_root` when one is given (a build's folder: through
+    its manifest's image roots), else through the manifest when `dataset` is a built set's file,
+    else None."""
     if images_root is not None:
+        if (Path(images_root) / MANIFEST).is_file():
+            return BuildImages(images_root)
         return ImageFolder(images_root)
     if isinstance(dataset, (str, Path)):
         return BuiltSet.find(dataset)
@@ -209,8 +245,8 @@ def require_images(dataset: Any, images_root: str | Path | None, option: str = "
     images = locate_images(dataset, images_root)
     if images is None:
         name = dataset if isinstance(dataset, (str, Path)) else "the set"
-        raise FlyposeError(f"{name}: where are its images? pass {option} DIR "
-                           "(a built set's file finds them through its manifest)")
+        raise FlyposeError(f"{name}: where are its images? pass {option} DIR: their folder, or the build folder "
+                           "whose manifest names their roots (a built set's own file finds them by itself)")
     return images
 
 

@@ -50,7 +50,7 @@ def record_tables(coco: dict) -> dict[str, bytes]:
         return buf.getvalue().encode()
 
     images = [(im["id"], im["file_name"], im["width"], im["height"],
-               *(im["attributes"][k] for k in ATTRIBUTE_FIELDS)) for im in coco["images"]]
+               *(im["attributes"].get(k) for k in ATTRIBUTE_FIELDS)) for im in coco["images"]]  # empty: absent
     persons = [(a["id"], a["image_id"], *a["bbox"], a["area"], a["iscrowd"], a.get("num_keypoints", 0))
                for a in coco["annotations"]]
     return {"images.csv": to_csv(IMAGE_COLUMNS, images), "persons.csv": to_csv(PERSON_COLUMNS, persons)}

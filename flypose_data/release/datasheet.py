@@ -20,7 +20,7 @@ ALTITUDE_BINS = (0, 10, 20, 30, 40, 50)  # m; the last bin is '>= 50 m'
 def release_stats(coco: dict | PersonSet) -> dict[str, Any]:
     ps = PersonSet.from_coco(coco)
     persons = ps.subset(annotations=ps.persons)
-    alts = [float(a) for a in ps.image_attribute("altitude_m")]
+    alts = [float(a) for a in ps.image_attribute("altitude_m") if a is not None]
     v = persons.keypoints[:, :, 2].astype(np.int64)  # persons without keypoints count as v=0 throughout
     vis = np.stack([(v == k).sum(0) for k in range(3)], axis=1)
     altitude = ps.group_by("altitude_m", bins=ALTITUDE_BINS, unit="m")
@@ -29,9 +29,12 @@ def release_stats(coco: dict | PersonSet) -> dict[str, Any]:
         "images": len(ps), "persons": len(persons.annotation_records),
         "dont_care": len(ps.annotation_records) - len(persons.annotation_records),
         "labelled_keypoints": int(vis[:, 1:].sum()),
-        "altitude_m": {"min": min(alts), "median": float(np.median(alts)), "max": max(alts),
+        # each attribute over the images that have it; the others are counted as not recorded
+        "altitude_m": {"min": min(alts, default=None), "median": float(np.median(alts)) if alts else None,
+                       "max": max(alts, default=None),
                        "bins": {label: len(altitude[label]) if label in altitude else 0
-                                for label in (bin_label(lo, hi, "m") for lo, hi in zip(edges, edges[1:]))}},
+                                for label in (bin_label(lo, hi, "m") for lo, hi in zip(edges, edges[1:]))},
+                       "not_recorded": len(ps) - len(alts)},
         "background": _counts(ps.image_attribute("background")),
         "viewpoint": _counts(ps.image_attribute("viewpoint")),
         "collection": _counts(ps.image_attribute("collection")),
@@ -41,8 +44,19 @@ def release_stats(coco: dict | PersonSet) -> dict[str, Any]:
     }
 
 
+NOT_RECORDED = "not recorded"
+
+
 def _counts(values: list) -> dict[str, int]:
-    return dict(sorted(Counter(values).items()))
+    """Images per value, and those without one under 'not recorded' (last)."""
+    counts = Counter(v for v in values if v not in (None, ""))
+    missing = sum(1 for v in values if v in (None, ""))
+    return {**dict(sorted(counts.items())), **({NOT_RECORDED: missing} if missing else {})}
+
+
+def _altitude_line(alt: dict[str, Any]) -> tuple[str, str, str]:
+    """min, median and max as the datasheet prints them: '-' where no image has an altitude."""
+    return tuple("-" if alt[k] is None else f"{alt[k]:g}" for k in ("min", "median", "max"))
 
 
 def _table(rows: dict[str, Any], header: tuple[str, str]) -> str:
@@ -63,9 +77,10 @@ def datasheet(meta: ReleaseMeta, stats: dict[str, Any], template: str) -> str:
                            for c in meta.data["creators"]),
         images=stats["images"], persons=stats["persons"], dont_care=stats["dont_care"],
         labelled_keypoints=stats["labelled_keypoints"],
-        altitude_min=f"{stats['altitude_m']['min']:g}", altitude_median=f"{stats['altitude_m']['median']:g}",
-        altitude_max=f"{stats['altitude_m']['max']:g}",
-        altitude_table=_table(stats["altitude_m"]["bins"], ("altitude", "images")),
+        **dict(zip(("altitude_min", "altitude_median", "altitude_max"), _altitude_line(stats["altitude_m"]))),
+        altitude_table=_table({**stats["altitude_m"]["bins"], **({NOT_RECORDED: stats["altitude_m"]["not_recorded"]}
+                                                                 if stats["altitude_m"]["not_recorded"] else {})},
+                              ("altitude", "images")),
         background_table=_table(stats["background"], ("background", "images")),
         viewpoint_table=_table(stats["viewpoint"], ("viewpoint", "images")),
         collection_table=_table(stats["collection"], ("collection", "images")),

@@ -63,12 +63,28 @@ def diff_releases(old: str | Path, new: str | Path) -> dict[str, Any]:
                 what = annotation_changes(o, n) or [{"kind": "values_changed",
                                                      "detail": "values differ by less than 0.01 px"}]
                 out["annotations_changed"].append({"image": name, "old_id": o["id"], "new_id": n["id"],
-                                                   "changes": what})
-        out["annotations_removed"] += [{"image": name, "old_id": olds[i]["id"], "bbox": olds[i]["bbox"]}
-                                       for i in range(len(olds)) if i not in used_o]
-        out["annotations_added"] += [{"image": name, "new_id": news[j]["id"], "bbox": news[j]["bbox"]}
-                                     for j in range(len(news)) if j not in used_n]
+                                                   **_input_ids(o, n), "changes": what})
+        out["annotations_removed"] += [{"image": name, "old_id": olds[i]["id"], **_input_ids(olds[i], None),
+                                        "bbox": olds[i]["bbox"]} for i in range(len(olds)) if i not in used_o]
+        out["annotations_added"] += [{"image": name, "new_id": news[j]["id"], **_input_ids(None, news[j]),
+                                      "bbox": news[j]["bbox"]} for j in range(len(news)) if j not in used_n]
     return out
+
+
+def _input_ids(old: dict | None, new: dict | None) -> dict[str, Any]:
+    """Each side's id in the annotations file its release was built from (the release numbers
+    its annotations afresh and keeps that id as attributes.original_id): the id `annotate pull`'s
+    change log and the corrected set use, so one box can be followed from pull to release."""
+    out = {}
+    for key, ann in (("old_input_id", old), ("new_input_id", new)):
+        value = (ann or {}).get("attributes", {}).get("original_id")
+        if value is not None:
+            out[key] = value
+    return out
+
+
+def _named(release_id: Any, input_id: Any) -> str:
+    return f"{release_id}" + (f" (input {input_id})" if input_id is not None else "")
 
 
 def format_diff(d: dict[str, Any], limit: int = 20) -> str:
@@ -79,11 +95,14 @@ def format_diff(d: dict[str, Any], limit: int = 20) -> str:
              f"{len(d['annotations_changed'])} changed (matched per image by IoU >= 0.5)"]
     rows = ([f"  image added: {n}" for n in d["images_added"]] + [f"  image removed: {n}" for n in d["images_removed"]]
             + [f"  image changed: {n}" for n in d["images_changed"]]
-            + [f"  {c['image']}: annotation {c['old_id']}"
-               + (f" (now {c['new_id']})" if c["new_id"] != c["old_id"] else "") + ": "
+            + [f"  {c['image']}: annotation {_named(c['old_id'], c.get('old_input_id'))}"
+               + (f", now {_named(c['new_id'], c.get('new_input_id'))}"
+                  if (c["new_id"], c.get("new_input_id")) != (c["old_id"], c.get("old_input_id")) else "") + ": "
                + "; ".join(x["detail"] for x in c["changes"]) for c in d["annotations_changed"]]
-            + [f"  {a['image']}: annotation {a['old_id']} removed (box {a['bbox']})" for a in d["annotations_removed"]]
-            + [f"  {a['image']}: annotation {a['new_id']} added (box {a['bbox']})" for a in d["annotations_added"]])
+            + [f"  {a['image']}: annotation {_named(a['old_id'], a.get('old_input_id'))} removed (box {a['bbox']})"
+               for a in d["annotations_removed"]]
+            + [f"  {a['image']}: annotation {_named(a['new_id'], a.get('new_input_id'))} added (box {a['bbox']})"
+               for a in d["annotations_added"]])
     lines += rows[:limit]
     if len(rows) > limit:
         lines.append(f"  ... {len(rows) - limit} more (--json writes every one)")

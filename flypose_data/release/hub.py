@@ -232,12 +232,14 @@ def read_hub_folder(folder: Path) -> tuple[dict, dict[str, str]]:
     return {"images": images, "annotations": anns, "categories": [{"id": 1, "name": "person", "supercategory": "person"}]}, sums
 
 
-def verify_hub_folder(folder: Path, problems: list[str], notes: list[str]) -> int:
-    """Checksums, the rows readable and valid, the card's counts against them; how many files."""
+def verify_hub_folder(folder: Path, problems: list[str], notes: list[str], checks: list[str]) -> int:
+    """Checksums, the rows readable and valid, the card's counts against them (each named in
+    `checks` as it runs); how many files."""
     from ..quality.validate import Report, validate
     from .verify import check_sums
 
     files = check_sums(folder, problems)
+    checks.append(f"SHA256SUMS ({files} files)")
     if problems:
         return files
     front = card_front_matter(folder)
@@ -249,7 +251,9 @@ def verify_hub_folder(folder: Path, problems: list[str], notes: list[str]) -> in
         problems.append(f"{CARD}: the card says {rel.get('images')} images, the rows hold {len(coco['images'])}")
     if rel.get("persons") != persons:
         problems.append(f"{CARD}: the card says {rel.get('persons')} persons, the rows hold {persons}")
+    checks.append(f"{CARD}'s counts")
     report = validate(coco, Report(SHARD))
+    checks.append("validate (the rows' boxes and keypoints)")
     if report.errors:
         problems.append(f"{SHARD}: validate found {report.errors} error(s) in the rows")
     notes.append(f"Hub folder: {len(coco['images'])} images, {persons} persons in {SHARD}")

@@ -19,13 +19,13 @@ from ..utils.io import (
 from ..utils.schema import read_checked_yaml
 
 
-ATTRIBUTE_FIELDS = ("collection", "background", "viewpoint", "altitude_m")
+ATTRIBUTE_FIELDS = ("collection", "background", "viewpoint", "altitude_m")  # per image, each optional
 
 @dataclass
 class ReleaseMeta:
     data: dict[str, Any]
     path: Path
-    attributes: dict[str, dict[str, Any]]   # file name -> collection, background, viewpoint, altitude_m
+    attributes: dict[str, dict[str, Any]]   # file name -> those of collection, background, viewpoint, altitude_m known
 
     @property
     def name(self) -> str:
@@ -43,36 +43,55 @@ class ReleaseMeta:
 def load_release(path: str | Path) -> ReleaseMeta:
     path = Path(path)
     data = read_checked_yaml(path, "release")
-    attributes: dict[str, dict[str, Any]] = dict(data.get("images", {}))
+    attributes: dict[str, dict[str, Any]] = {}
     if data.get("images_file"):
         csv_path = path.parent / data["images_file"]
         if not csv_path.is_file():
             raise FlyposeError(f"{path}: images_file {data['images_file']!r} not found ({csv_path})")
         with io.StringIO(read_text(csv_path, lenient=False), newline="") as fh:
             reader = csv.DictReader(fh)
-            missing = [c for c in ("file_name", *ATTRIBUTE_FIELDS) if c not in (reader.fieldnames or [])]
-            if missing:
-                raise FlyposeError(f"{csv_path}: missing column(s) {', '.join(missing)}")
+            columns = reader.fieldnames or []
+            if "file_name" not in columns:
+                raise FlyposeError(f"{csv_path}: no file_name column (the others, {', '.join(ATTRIBUTE_FIELDS)}, "
+                                   "are each optional)")
+            unknown = [c for c in columns if c not in ("file_name", *ATTRIBUTE_FIELDS)]
+            if unknown:
+                raise FlyposeError(f"{csv_path}: unknown column(s) {', '.join(unknown)}; the columns are file_name, "
+                                   + ", ".join(ATTRIBUTE_FIELDS))
             for line, row in enumerate(reader, start=2):
-                missing_cells = [k for k in ("file_name", *ATTRIBUTE_FIELDS) if row.get(k) is None]
-                if missing_cells:  # a short row: csv gives None for the cells it lacks
-                    raise FlyposeError(f"{csv_path} line {line}: no {', '.join(missing_cells)} cell; every row needs "
-                                       "file_name, " + ", ".join(ATTRIBUTE_FIELDS))
+                short = [k for k in columns if row.get(k) is None]
+                if short:  # a short row: csv gives None for the cells it lacks
+                    raise FlyposeError(f"{csv_path} line {line}: no {', '.join(short)} cell; every row has a cell for "
+                                       "each column (leave it empty where the value is not known)")
                 name = row["file_name"]
                 if name in attributes:
                     raise FlyposeError(f"{csv_path} line {line}: {name!r} is listed twice")
-                if row["viewpoint"] not in ("top-down", "oblique"):
-                    raise FlyposeError(f"{csv_path} line {line}: viewpoint must be top-down or oblique, not {row['viewpoint']!r}")
-                try:
-                    alt = float(row["altitude_m"])
-                except ValueError:
-                    alt = math.nan
-                if not math.isfinite(alt):
-                    raise FlyposeError(f"{csv_path} line {line}: altitude_m {row['altitude_m']!r} is not a finite "
-                                       "number of metres")
-                attributes[name] = {"collection": row["collection"], "background": row["background"],
-                                    "viewpoint": row["viewpoint"], "altitude_m": alt}
+                attributes[name] = _row_attributes({k: row[k] for k in ATTRIBUTE_FIELDS if k in row},
+                                                   f"{csv_path} line {line}")
+    for name, values in list(data.get("images", {}).items()):
+        attributes[name] = _row_attributes(dict(values), f"{path}: images.{name}")
     return ReleaseMeta(data=data, path=path, attributes=attributes)
+
+
+def _row_attributes(values: dict[str, Any], where: str) -> dict[str, Any]:
+    """One image's release attributes, each optional: an empty cell is absent, never a value made
+    up for it; a viewpoint is top-down or oblique, an altitude a finite number of metres."""
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        if value is None or (isinstance(value, str) and not value.strip()):
+            continue
+        if key == "viewpoint" and value not in ("top-down", "oblique"):
+            raise FlyposeError(f"{where}: viewpoint must be top-down or oblique, not {value!r} (or leave it empty)")
+        if key == "altitude_m":
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                value = math.nan
+            if not math.isfinite(value):
+                raise FlyposeError(f"{where}: altitude_m {values[key]!r} is not a finite number of metres "
+                                   "(or leave it empty)")
+        out[key] = value
+    return out
 
 
 def licence_known(meta: ReleaseMeta) -> bool:
@@ -126,14 +145,9 @@ def release_warnings(meta: ReleaseMeta) -> list[str]:
 def normalise(persons: PersonSet, meta: ReleaseMeta) -> dict:
     """The release's COCO person file: one category, ids by file name, area = w*h, attributes attached."""
     images = sorted(persons.image_records, key=lambda im: im["file_name"])  # names are unique (_collect_images)
-    names = [im["file_name"] for im in images]
-    missing = [n for n in names if n not in meta.attributes]
-    if missing:
-        raise FlyposeError(f"{meta.path}: no attributes (collection, background, viewpoint, altitude_m) for "
-                           f"{len(missing)} image(s), e.g. {missing[0]!r}; add them to {meta.data.get('images_file') or 'images'}")
     new_id = {im["id"]: i + 1 for i, im in enumerate(images)}
     out_images = [{"id": new_id[im["id"]], "file_name": im["file_name"], "width": im["width"], "height": im["height"],
-                   "attributes": {**im.get("attributes", {}), **meta.attributes[im["file_name"]],
+                   "attributes": {**im.get("attributes", {}), **meta.attributes.get(im["file_name"], {}),
                                   "original_id": im["id"]}} for im in images]
     anns = sorted(persons.annotation_records, key=lambda a: (new_id[a["image_id"]], a["id"]))
     out_anns = []

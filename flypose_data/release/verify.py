@@ -90,10 +90,13 @@ class Verification:
     files: int
     report: Report | None
     notes: list[str] = field(default_factory=list)
+    checks: list[str] = field(default_factory=list)       # the checks that ran
+    not_run: list[str] = field(default_factory=list)      # those that could not, each with why
 
     @property
     def ok(self) -> bool:
-        return not self.problems
+        """No problem found and every check ran: a check that did not run is not passed."""
+        return not self.problems and not self.not_run
 
 
 def read_sums(folder: Path, problems: list[str]) -> dict[str, str]:
@@ -137,13 +140,17 @@ def verify_release(path: str | Path) -> Verification:
 
     problems: list[str] = []
     notes: list[str] = []
+    checks: list[str] = []
+    not_run: list[str] = []
     report = None
     if is_hub_folder(Path(path)):
-        files = verify_hub_folder(Path(path), problems, notes)
-        return Verification(problems=problems, files=files, report=None, notes=notes)
+        files = verify_hub_folder(Path(path), problems, notes, checks)
+        return Verification(problems=problems, files=files, report=None, notes=notes, checks=checks)
     with opened_release(path) as folder:
         files = check_sums(folder, problems)
+        checks.append(f"SHA256SUMS ({files} files)")
         problems += croissant_checksums(folder)
+        checks.append("croissant.json's checksums")
         ann = folder / "annotations.json"
         if ann.is_file():
             try:  # the checked loader: a record of the wrong type is one problem naming its JSON path
@@ -154,13 +161,16 @@ def verify_release(path: str | Path) -> Verification:
             if coco is not None:
                 for msg in schema_errors("coco-person", coco)[:10]:
                     problems.append(f"annotations.json schema: {msg}")
+                checks.append("annotations.json's schema")
                 report = validate(coco, Report("annotations.json"), images=ImageFolder(folder / "images"))
+                checks.append("validate (boxes, keypoints, images)")
                 if report.errors:
                     problems.append(f"annotations.json: validate found {report.errors} error(s)")
                 if croissant_available():
                     problems += check_croissant(folder, coco)
+                    checks.append("croissant.json loaded by mlcroissant")
                 else:
-                    notes.append(f"croissant.json not loaded: install mlcroissant ({extra_hint('release')})")
+                    not_run.append(f"croissant.json loaded by mlcroissant: not installed ({extra_hint('release')})")
         else:
             problems.append("annotations.json is missing")
-    return Verification(problems=problems, files=files, report=report, notes=notes)
+    return Verification(problems=problems, files=files, report=report, notes=notes, checks=checks, not_run=not_run)
