@@ -232,13 +232,14 @@ def test_the_readme_runs_as_written(tmp_path):
                  "box-sizes.png", "findings.json", "report.html", "sheet/grid.png", "dist/FlyPose-104-example-v1.0.0.zip",
                  "runs/sample-detector/checkpoints/best/model.safetensors", "det.onnx", "results.frames.json",
                  "tasks.json", "model-tasks.json", "corrected.json", "dist-corrected/FlyPose-104-example-v1.0.1",
-                 "thermal-high-swaps.json"):
+                 "thermal-high-swaps.json", "build/split-source/train.json", "dist-aerial/aerial-sample-v1.0.0.zip"):
         assert (work / made).exists(), f"the README's commands did not make {made}"
     assert "README server answered at http://127.0.0.1:5151/" in text
     assert "README server answered at http://127.0.0.1:9090/health" in text
     # release diff of the example's two versions: the one correction make_release_example.py made
     assert "annotations: 0 added, 0 removed, 1 changed" in text
-    assert "000000000503.jpg: annotation 5: box w 20.61 -> 21.11; keypoints moved: nose 1.00 px" in text
+    assert "dist-aerial/aerial-sample-v1.0.0: OK (5 check(s) ran)" in text  # a release of any set
+    assert "000000000503.jpg: annotation 5 (input 5): box w 20.61 -> 21.11; keypoints moved: nose 1.00 px" in text
     # the pull with nobody's corrections gives the base set back
     base = json.loads((work / "example/annotations.json").read_text())
     corrected = json.loads((work / "corrected.json").read_text())

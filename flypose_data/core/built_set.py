@@ -81,20 +81,15 @@ class ImageFolder:
         return f"the images root {self.root}"
 
 
-class BuildImages:
-    """The images of every output set of one build, through its manifest's image roots: for a set
-    made from a built set (an `annotate pull`, a `--fix`ed file) that lies outside the build
-    folder, named `<source>/<split>/<file>` as the build named them. `--images BUILD_DIR`."""
+class _ManifestImages:
+    """Images named `<source>/<split>/<file>` under a build's image roots (prefix -> root)."""
 
-    def __init__(self, out_dir: str | Path):
-        self.out_dir = Path(out_dir)
-        refuse_interrupted_build(self.out_dir)
-        manifest = read_json(self.out_dir / MANIFEST)
-        self.roots: dict[str, Path] = {}
-        for out in (manifest.get("outputs", {}) if isinstance(manifest, dict) else {}).values():
-            if isinstance(out, dict):
-                self.roots.update({k: Path(v) for k, v in out.get("image_roots", {}).items()})
-        self.guard = RootGuard(*self.roots.values()) if self.roots else None
+    out_dir: Path
+    roots: dict[str, Path]
+    guard: RootGuard | None
+
+    def _no_root(self, file_name: str, prefix: str) -> str:
+        raise NotImplementedError
 
     def path(self, file_name: str) -> Path | None:
         rel = safe_relative(file_name)
@@ -102,9 +97,7 @@ class BuildImages:
             return None
         prefix, _ = split_merged_name(file_name)
         if prefix not in self.roots:
-            raise FlyposeError(f"image {file_name!r}: no output set of {self.out_dir / MANIFEST} has the image root "
-                               f"{prefix!r} (its roots: {', '.join(sorted(self.roots)) or 'none'}); is this the "
-                               "build the set was made from?")
+            raise FlyposeError(self._no_root(file_name, prefix))
         return Path(merged_image_path(self.roots, file_name))
 
     def allows(self, path: Path) -> bool:
@@ -114,7 +107,27 @@ class BuildImages:
         return f"the image roots of {self.out_dir / MANIFEST}"
 
 
-class BuiltSet:
+class BuildImages(_ManifestImages):
+    """The images of every output set of one build, through its manifest's image roots: for a set
+    made from a built set (an `annotate pull`, a `--fix`ed file) that lies outside the build
+    folder, named as the build named them. `--images BUILD_DIR`."""
+
+    def __init__(self, out_dir: str | Path):
+        self.out_dir = Path(out_dir)
+        refuse_interrupted_build(self.out_dir)
+        manifest = read_json(self.out_dir / MANIFEST)
+        self.roots = {}
+        for out in (manifest.get("outputs", {}) if isinstance(manifest, dict) else {}).values():
+            if isinstance(out, dict):
+                self.roots.update({k: Path(v) for k, v in out.get("image_roots", {}).items()})
+        self.guard = RootGuard(*self.roots.values()) if self.roots else None
+
+    def _no_root(self, file_name: str, prefix: str) -> str:
+        return (f"image {file_name!r}: no output set of {self.out_dir / MANIFEST} has the image root {prefix!r} "
+                f"(its roots: {', '.join(sorted(self.roots)) or 'none'}); is this the build the set was made from?")
+
+
+class BuiltSet(_ManifestImages):
     """One output set of a build (`OUT_DIR` and a set name), with the real path of every image
     through the manifest's image roots, whether it was built plain, `--link` or `--copy`."""
 
@@ -177,20 +190,8 @@ class BuiltSet:
     def load(self, strict: bool = True) -> PersonSet:
         return PersonSet.from_coco(self.file, strict=strict)
 
-    def path(self, file_name: str) -> Path | None:
-        rel = safe_relative(file_name)
-        if rel is None or rel != file_name:
-            return None
-        prefix, _ = split_merged_name(file_name)
-        if prefix not in self.roots:
-            raise FlyposeError(f"{self.file}: image {file_name!r} has no image root in {self.out_dir / MANIFEST}")
-        return Path(merged_image_path(self.roots, file_name))
-
-    def allows(self, path: Path) -> bool:
-        return self.guard is not None and self.guard.allows(path)
-
-    def describe(self) -> str:
-        return f"the image roots of {self.out_dir / MANIFEST}"
+    def _no_root(self, file_name: str, prefix: str) -> str:
+        return f"{self.file}: image {file_name!r} has no image root in {self.out_dir / MANIFEST}"
 
     def image_paths(self, persons: PersonSet | None = None) -> list[Path | None]:
         """The real path of every image of the set (or of `persons`), in image order."""
