@@ -77,6 +77,19 @@ def training_arguments(frames: int, steps: int):
     return args
 
 
+def measured_in_child(script: str, *args: object) -> float:
+    """`python SCRIPT --measure ARGS...` in a process of its own, its last line a figure: one
+    measurement's process state (decoder, allocator, forked loader workers) never reaches the
+    next. Seen here: a bare cv2.imread loader ran at 131 crops/s alone and at 242 after the
+    whole-frame one in the same process, with the same frames."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, script, "--measure", *map(str, args)], capture_output=True, text=True,
+                         check=True)
+    return float(out.stdout.strip().splitlines()[-1])
+
+
 def second_epoch_rate(loader, count) -> float:
     """Items per second over a DataLoader's second epoch (the first starts its workers); `count(batch)`."""
     import time

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import second_epoch_rate, time_steps, training_arguments  # noqa: E402
+from _util import measured_in_child, second_epoch_rate, time_steps, training_arguments  # noqa: E402
 
 
 def _frames(root: Path, n: int) -> Path:
@@ -93,6 +93,13 @@ GPU_RATE_SOURCE = ("RT-DETRv2-S 217 FPS at 640 on a T4, TensorRT FP16 (RT-DETR R
                    "training step: an estimate, not a measurement")
 
 
+def _measure(kind: str, coco: str, root: str, workers: int, size: int) -> float:
+    from flypose_data.train.detection_data import DetectionDataset
+
+    data = DetectionDataset(coco, (size, size), images_root=root, augment="aerial_detection")
+    return images_per_second(data if kind == "ours" else BareLoader(data, size), workers)
+
+
 def loader_figures(n: int, size: int, rate: float, source: str) -> None:
     import math
     import os
@@ -105,8 +112,7 @@ def loader_figures(n: int, size: int, rate: float, source: str) -> None:
         data = DetectionDataset(coco, (size, size), images_root=tmp, augment="aerial_detection")
         per_core = 0.0
         for workers in sorted({1, 2, cores}):
-            ours = images_per_second(data, workers)
-            bare = images_per_second(BareLoader(data, size), workers)
+            ours, bare = (measured_in_child(__file__, kind, coco, tmp, workers, size) for kind in ("ours", "bare"))
             per_core = per_core or ours / workers
             print(f"loader  {len(data)} photograph-like 1920x1080 frames -> {size}x{size}, aerial_detection, {workers} "
                   f"worker(s): DetectionDataset {ours:.1f} images/s ({ours / workers:.1f} per core), bare cv2 + "
@@ -147,4 +153,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--measure"]:  # a child of measured_in_child: one figure on its last line
+        print(_measure(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]), int(sys.argv[6])))
+    else:
+        main()

@@ -12,7 +12,7 @@ persons of 30-200 px each, visited in a shuffled order as an epoch does. Measure
   RGB frame): the same results, the path it replaced;
 - the bare minimum done the usual way: `cv2.imread` of the whole frame and one `cv2.warpAffine`
   to 192x256 per person, nothing else.
-Then the GPU arithmetic: how many loader cores feed ViTPose-S training at a stated rate
+Each figure is measured in a process of its own. Then the GPU arithmetic: how many loader cores feed ViTPose-S training at a stated rate
 (`--gpu-rate`, crops/s; the default and its source are printed). Prints figures only.
 """
 
@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import second_epoch_rate, time_steps, training_arguments  # noqa: E402
+from _util import measured_in_child, second_epoch_rate, time_steps, training_arguments  # noqa: E402
 
 
 def _frames(root: Path, n: int) -> Path:
@@ -76,6 +76,19 @@ class BareMinimum:
         crop = cv2.warpAffine(img, crop_matrix(self.d.persons.annotation_records[r]["bbox"], 1.25), INPUT_SIZE,
                               flags=cv2.INTER_LINEAR)
         return {"pixel_values": torch.from_numpy(crop), "targets": torch.zeros(1), "weights": torch.zeros(1)}
+
+
+KINDS = ("shuffled", "grouped", "whole", "bare")
+
+
+def _measure(kind: str, coco: str, root: str, workers: int) -> float:
+    from flypose_data.train.pose import PoseDataset
+
+    if kind in ("shuffled", "grouped"):
+        return crops_per_second(PoseDataset(coco, images_root=root, augment=True), workers, grouped=kind == "grouped")
+    if kind == "whole":
+        return crops_per_second(whole_frame_dataset(coco, images_root=root, augment=True), workers)
+    return crops_per_second(BareMinimum(PoseDataset(coco, images_root=root, augment=False)), workers)
 
 
 def crops_per_second(dataset, workers: int, grouped: bool = False) -> float:
@@ -146,10 +159,7 @@ def main() -> None:
         data = PoseDataset(coco, images_root=tmp, augment=True)
         per_core = {}
         for workers in sorted({1, 2, cores}):
-            full = crops_per_second(data, workers)
-            grouped = crops_per_second(data, workers, grouped=True)
-            whole = crops_per_second(whole_frame_dataset(coco, images_root=tmp, augment=True), workers)
-            bare = crops_per_second(BareMinimum(PoseDataset(coco, images_root=tmp, augment=False)), workers)
+            full, grouped, whole, bare = (measured_in_child(__file__, kind, coco, tmp, workers) for kind in KINDS)
             per_core[workers] = (full / workers, grouped / workers)
             print(f"crops   {len(data)} persons of {args.frames} photograph-like 1920x1080 frames, {workers} worker(s), "
                   f"crops/s (per core): PoseDataset shuffled {full:.0f} ({full / workers:.0f}), frame-grouped "
@@ -162,4 +172,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--measure"]:  # a child of measured_in_child: one figure on its last line
+        print(_measure(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5])))
+    else:
+        main()
