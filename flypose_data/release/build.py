@@ -32,8 +32,8 @@ from ..utils.io import (
 )
 from ..quality.validate import Report, format_report, validate
 from .croissant import croissant, record_tables
-from .datasheet import NOT_RECORDED, datasheet, release_stats
-from .meta import ATTRIBUTE_FIELDS, ReleaseMeta, licence_known, load_release, normalise, release_warnings
+from .datasheet import datasheet, release_stats
+from .meta import ReleaseMeta, licence_known, load_release, normalise, release_warnings
 
 
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # fixed: the same inputs give the same zip bytes
@@ -141,8 +141,8 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
                                "fix the annotations or update 'expected'")
     if "altitude_m" in expected:
         lo, hi = expected["altitude_m"]
-        if stats["altitude_m"]["not_recorded"]:
-            raise FlyposeError(f"{meta.path}: expected altitudes {lo:g}-{hi:g} m, but {stats['altitude_m']['not_recorded']} "
+        if stats["not_recorded"]["altitude_m"]:
+            raise FlyposeError(f"{meta.path}: expected altitudes {lo:g}-{hi:g} m, but {stats['not_recorded']['altitude_m']} "
                                f"image(s) have no altitude_m; add them, or drop 'expected.altitude_m'")
         if stats["altitude_m"]["min"] < lo or stats["altitude_m"]["max"] > hi:
             raise FlyposeError(f"{meta.path}: altitudes {stats['altitude_m']['min']:g}-{stats['altitude_m']['max']:g} m "
@@ -201,13 +201,8 @@ def build_release(release_yaml: str | Path, annotations: str | Path, images_dir:
 def _unrecorded(stats: dict[str, Any]) -> list[str]:
     """One line per per-image attribute that some images lack (absent in the release and its
     datasheet, never filled in)."""
-    lines = []
-    for key in ATTRIBUTE_FIELDS:
-        n = stats[key]["not_recorded"] if key == "altitude_m" else stats[key].get(NOT_RECORDED, 0)
-        if n:
-            lines.append(f"{n} of {stats['images']} image(s) have no {key}: absent in the release, "
-                         "'not recorded' in the datasheet")
-    return lines
+    return [f"{n} of {stats['images']} image(s) have no {key}: absent in the release, 'not recorded' in the datasheet"
+            for key, n in stats["not_recorded"].items() if n]
 
 
 def _finish_interrupted_release(dist: Path, name: str) -> None:
