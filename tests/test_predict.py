@@ -523,3 +523,6 @@ def test_predict_that_keeps_nothing_says_how_many_fell_below_and_the_highest_sco
             f"frame(s), the highest scoring {best:.4f}") in res.stderr
     res = runner.invoke(main, ["eval", str(gt), str(out), "--type", "bbox"])
     assert res.exit_code == 0 and f"predict kept none of {30 * frames} detection(s)" in res.output, res.output
+    out.write_text("[ ]")  # other bytes than predict wrote: its frames file is another run's, not said
+    res = runner.invoke(main, ["eval", str(gt), str(out), "--type", "bbox"])
+    assert res.exit_code == 0 and "results list is empty" in res.output and "predict kept none" not in res.output

@@ -39,9 +39,10 @@ def predict_cmd(source, detector_path, pose_path, output, render_out, images_roo
 
     from ..utils.io import atomic_write_bytes, check_outputs, check_outside, dumps_json, write_json
     from ..predict.models import load_detector, load_pose
+    from ..core.identity import frames_file
     from ..predict.pipeline import is_stream, predict
 
-    frames_path = output.with_name(output.stem + ".frames.json")
+    frames_path = frames_file(output)
     check_outputs({"-o": output, "its frames file": frames_path},
                   {"--detector": detector_path, "--pose": pose_path, **({} if is_stream(source) else {"SOURCE": source})})
     check_outside({"-o": output}, {"--detector": detector_path, "--pose": pose_path})

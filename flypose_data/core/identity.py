@@ -68,6 +68,11 @@ def check_document(data: Any, persons, path: Any, what: str, force: bool = False
     return warnings
 
 
+def frames_file(results: str | Path) -> Path:
+    """`predict`'s companion of a results file RESULTS.json: RESULTS.frames.json beside it."""
+    return Path(results).with_name(Path(results).stem + ".frames.json")
+
+
 def check_results(results: list, persons, path: Any, force: bool = False) -> list[str]:
     """A COCO results list beside `persons`: every image id the set's, and `predict`'s companion
     `.frames.json` (where there is one) about this set."""
@@ -81,7 +86,7 @@ def check_results(results: list, persons, path: Any, force: bool = False) -> lis
             raise FlyposeError(f"{msg} Predict on {Path(str(persons.source)).name}, or pass {FORCE_OPTION}")
         warnings.append(f"{msg} Used anyway ({FORCE_OPTION})")
     if isinstance(path, (str, Path)):
-        frames_path = Path(path).with_name(Path(path).stem + ".frames.json")
+        frames_path = frames_file(path)
         if frames_path.is_file():
             from ..utils.io import read_json
 

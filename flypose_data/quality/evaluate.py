@@ -727,16 +727,23 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
 
 
 def _why_empty(results: Path) -> str:
-    """What `predict` recorded beside an empty results file (RESULTS.frames.json) about the
-    detections under its threshold, as the end of a warning; '' when it recorded nothing."""
+    """What `predict` recorded beside an empty results file (RESULTS.frames.json, when it is
+    that file's own: its results_sha256) about the detections under its threshold, as the end
+    of a warning; '' when it recorded nothing."""
+    import hashlib
+
     import orjson
 
-    frames = results.with_name(results.stem + ".frames.json")
+    from ..core.identity import frames_file
+
+    frames = frames_file(results)
     try:
-        below = orjson.loads(frames.read_bytes()).get("below_threshold") or {}
+        record = orjson.loads(frames.read_bytes())
+        own = record.get("results_sha256") == hashlib.sha256(results.read_bytes()).hexdigest()
+        below = record.get("below_threshold") or {}
     except (OSError, orjson.JSONDecodeError, AttributeError):
         return ""
-    if not below.get("detections"):
+    if not own or not below.get("detections"):
         return ""
     return (f"; {frames.name}: predict kept none of {below['detections']} detection(s), all under its "
             f"--det-threshold, the highest scoring {below['highest_score']:.4f}")
