@@ -22,7 +22,7 @@ from typing import Any, Mapping
 from urllib.parse import parse_qs, urlparse
 
 from ..utils.errors import FlyposeError, shown
-from ..utils.images import RootGuard
+from ..utils.images import RootGuard, decode_image
 from .labelstudio import prediction
 
 HOST = "127.0.0.1"
@@ -73,14 +73,14 @@ class Backend:
     def predict_person(self, task: Mapping[str, Any], path: Path, box: Any) -> dict[str, Any]:
         """A per-person task: the pose of its person (the box the task names, in the crop's px), in
         the crop's coordinates, as the task's region `a<id>` (or `p0` for a person not in the set)."""
-        import cv2
         import numpy as np
 
         if not (isinstance(box, list) and len(box) == 4 and all(isinstance(v, (int, float)) for v in box)):
             raise FlyposeError(f"task {shown(task.get('id'))}: flypose_person_box {shown(box)} is not [x, y, w, h]")
-        frame = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if frame is None:
-            raise FlyposeError(f"task {shown(task.get('id'))}: {path} could not be read as an image")
+        try:  # the project's one decode: a truncated or unreadable crop is said as such
+            frame = decode_image(path)
+        except FlyposeError as exc:
+            raise FlyposeError(f"task {shown(task.get('id'))}: {exc}") from None
         with self.lock:
             kp = self.pose(frame, np.asarray([box], np.float64))[0]
         result = {"image_id": 0, "bbox": [float(v) for v in box], "score": 1.0, "keypoints": kp.ravel().tolist()}
