@@ -35,7 +35,7 @@ def _train(kind: str, config: Path, resume: bool, eval_only: bool) -> None:
     else:
         click.echo(f"trained {res.steps} steps, {res.epochs} epoch(s) complete; log {res.log}")
     if res.tables:
-        click.echo(f"tables of {len(res.tables)} evaluation(s): {res.tables[0].parent.parent}/epoch-NNN/table.md")
+        click.echo(f"tables of {len(res.tables)} evaluation(s): {res.output}/epoch-NNN/table.md")
     table, title = _final_table(res, eval_only)
     if table is not None:
         click.echo(f"\n{title}: {table}\n{table.read_text(encoding='utf-8').rstrip()}")

@@ -124,7 +124,9 @@ def missing_images_line(missing: dict[str, int], images_root: str) -> str | None
     for every reader: whether an image was kept depends only on whether its annotation gave a size."""
     if not missing.get("images"):
         return None
-    what = [f"{missing['kept']} kept with the annotation's size (the set names files that are not there)"
-            if missing["kept"] else "", f"{missing['dropped']} dropped with their objects (no size without the file)"
-            if missing["dropped"] else ""]
-    return f"{missing['images']} image(s) not found under {images_root}: {'; '.join(w for w in what if w)}"
+    what = []
+    if missing["kept"]:
+        what.append(f"{missing['kept']} kept with the annotation's size (the set names files that are not there)")
+    if missing["dropped"]:
+        what.append(f"{missing['dropped']} dropped with their objects (no size without the file)")
+    return f"{missing['images']} image(s) not found under {images_root}: {'; '.join(what)}"
