@@ -78,11 +78,36 @@ def test_the_window_crops_are_todays_crops_pixel_for_pixel(frames, augment, down
         assert flips > 10 and downs > 10, (flips, downs)
 
 
+def _normalised_by_arithmetic(crop_rgb: np.ndarray) -> np.ndarray:
+    """The ImageNet normalisation as it was computed before the lookup table: three float32 passes."""
+    from flypose_data.train.pose import MEAN, STD
+
+    return ((crop_rgb.astype(np.float32) / 255.0 - MEAN) / STD).transpose(2, 0, 1)
+
+
+def test_the_normalisation_lookup_gives_the_arithmetic_values():
+    """Every uint8 value of every channel, a crop, its BGR twin and a batch: the same float32 bytes."""
+    from flypose_data.train.pose import normalise, normalise_bgr
+
+    every = np.repeat(np.arange(256, dtype=np.uint8), 3).reshape(16, 16, 3)
+    rng = np.random.default_rng(0)
+    crop = rng.integers(0, 256, (256, 192, 3), dtype=np.uint8)
+    for rgb in (every, crop, np.ascontiguousarray(every[:, :, ::-1])):
+        want = _normalised_by_arithmetic(rgb)
+        assert np.array_equal(normalise(rgb), want)
+        assert np.array_equal(normalise_bgr(np.ascontiguousarray(rgb[:, :, ::-1])), want)
+    batch = rng.integers(0, 256, (5, 256, 192, 3), dtype=np.uint8)
+    got = normalise_bgr(batch)
+    assert got.shape == (5, 3, 256, 192) and got.flags["C_CONTIGUOUS"]
+    for i in range(5):
+        assert np.array_equal(got[i], _normalised_by_arithmetic(batch[i, :, :, ::-1]))
+
+
 def test_the_dataset_item_is_unchanged(frames):
     """The whole item (normalised pixels, heatmap targets, weights) from the new crops."""
     import torch
 
-    from flypose_data.train.pose import HEATMAP_SIZE, encode_heatmaps, heatmap_scale, normalise
+    from flypose_data.train.pose import HEATMAP_SIZE, encode_heatmaps, heatmap_scale
 
     d = PoseDataset(frames / "frames.json", images_root=frames, augment=True)
     for i in range(0, len(d), 7):
@@ -91,7 +116,7 @@ def test_the_dataset_item_is_unchanged(frames):
         hm = kps.copy()
         hm[:, :2] *= heatmap_scale()
         targets, weights = encode_heatmaps(hm, HEATMAP_SIZE, d.sigma)
-        assert torch.equal(item["pixel_values"], torch.from_numpy(normalise(crop)))
+        assert torch.equal(item["pixel_values"], torch.from_numpy(_normalised_by_arithmetic(crop)))
         assert torch.equal(item["targets"], torch.from_numpy(targets)) and torch.equal(item["weights"], torch.from_numpy(weights))
 
 

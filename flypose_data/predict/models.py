@@ -137,11 +137,11 @@ class PoseModel:
     def crops(self, frame_bgr: np.ndarray, boxes_xywh: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
         """The model input of every box ([N, 3, 256, 192] float32) and the crop matrices. Each crop
         is warped from the BGR frame into one uint8 buffer, then the batch is turned to RGB and
-        normalised at once: the values of train.pose's normalise(_warp(...)[:, :, ::-1]) per crop.
+        normalised at once (train.pose's normalise_bgr): normalise(_warp(...)[:, :, ::-1]) per crop.
         The input is a new array each call (the caller may keep it, as flip_spread does)."""
         import cv2
 
-        from ..train.pose import INPUT_SIZE, MEAN, STD, crop_matrix
+        from ..train.pose import INPUT_SIZE, crop_matrix, normalise_bgr
 
         matrices = [crop_matrix(b, self.padding) for b in boxes_xywh]
         n, (w, h) = len(matrices), INPUT_SIZE
@@ -151,14 +151,7 @@ class PoseModel:
         for i, m in enumerate(matrices):
             cv2.warpAffine(frame, m, INPUT_SIZE, dst=self._warped[i], flags=cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        # to RGB planes while still uint8 (a quarter of the bytes), then the arithmetic over whole
-        # planes: the per-channel mean and std would otherwise run over rows of three values
-        x = np.ascontiguousarray(self._warped[:n, :, :, ::-1].transpose(0, 3, 1, 2)).astype(np.float32)
-        x /= np.float32(255.0)
-        for c in range(3):
-            x[:, c] -= MEAN[c]
-            x[:, c] /= STD[c]
-        return x, matrices
+        return normalise_bgr(self._warped[:n]), matrices
 
     def heatmaps(self, x: np.ndarray) -> np.ndarray:
         """The model's heatmaps of a batch of crops, `batch` crops per run."""

@@ -169,9 +169,28 @@ def to_image(points_hm: np.ndarray, matrix: np.ndarray) -> np.ndarray:
     return invert_points(points_hm / heatmap_scale(), matrix)
 
 
+# (v / 255 - mean) / std in float32 for every uint8 value v, per RGB channel ([3, 256]): a crop is
+# normalised by one lookup per value instead of three float passes (the same float32 values as
+# that arithmetic: tests/test_pose_loader.py)
+NORMALISED = ((np.arange(256, dtype=np.float32)[:, None] / 255.0 - MEAN) / STD).T.copy()
+
+
 def normalise(crop_rgb: np.ndarray) -> np.ndarray:
-    """[H, W, 3] uint8 RGB -> [3, H, W] float32, ImageNet mean/std."""
-    return ((crop_rgb.astype(np.float32) / 255.0 - MEAN) / STD).transpose(2, 0, 1)
+    """[..., H, W, 3] uint8 RGB -> [..., 3, H, W] float32 (C-contiguous), ImageNet mean/std."""
+    return _normalised(crop_rgb, (0, 1, 2))
+
+
+def normalise_bgr(crop_bgr: np.ndarray) -> np.ndarray:
+    """normalise() of a BGR crop turned to RGB, read from its channels without that copy."""
+    return _normalised(crop_bgr, (2, 1, 0))
+
+
+def _normalised(pixels: np.ndarray, channels: tuple[int, int, int]) -> np.ndarray:
+    out = np.empty(pixels.shape[:-3] + (3,) + pixels.shape[-3:-1], np.float32)
+    for c, src in enumerate(channels):
+        # mode="clip": uint8 indices are always in range, and numpy then writes `out` unbuffered
+        np.take(NORMALISED[c], pixels[..., src], out=out[..., c, :, :], mode="clip")
+    return out
 
 
 # ---------------------------------------------------------------- data
@@ -244,6 +263,11 @@ class PoseDataset:
         from the window of the BGR frame the crop samples (flipped, warped, downscaled, then
         turned to RGB): the same bytes as the Compose on the whole RGB frame, without reversing
         the channels of, or mirroring, a whole 1920x1080 frame for one person."""
+        crop_bgr, keypoints = self.crop_bgr(index)
+        return np.ascontiguousarray(crop_bgr[:, :, ::-1]), keypoints  # to RGB: every step works per channel
+
+    def crop_bgr(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """`crop` before its channels are turned to RGB (the item normalises it straight from BGR)."""
         from ..augment.transforms import shape_only
 
         file_name, ann = self._sample(index)
@@ -285,23 +309,24 @@ class PoseDataset:
         return apply_to_annotations(self.transform(), image, [ann])
 
     def _pixels(self, frame: np.ndarray, applied: list) -> np.ndarray:
-        """The crop's pixels from the params the Compose applied (in its order: flip, affine, downscale)."""
+        """The crop's BGR pixels from the params the Compose applied (in its order: flip, affine,
+        downscale): a new array, never a view of the frame."""
         steps = {type(t).__name__: t for t in self.transform().transforms}
         done = dict(applied)
         affine = steps["TopDownAffine"]
         crop = affine.apply_window(frame, done["TopDownAffine"]["matrix"], "HorizontalFlipKeypoints" in done)
         if "AerialDownscale" in done:
             crop = steps["AerialDownscale"].apply(crop, **done["AerialDownscale"])
-        return np.ascontiguousarray(crop[:, :, ::-1])  # to RGB: every step works per channel
+        return crop
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         import torch
 
-        crop, kps = self.crop(index)
+        crop, kps = self.crop_bgr(index)
         hm = kps.copy()
         hm[:, :2] *= heatmap_scale()
         targets, weights = encode_heatmaps(hm, HEATMAP_SIZE, self.sigma)
-        return {"pixel_values": torch.from_numpy(normalise(crop)), "targets": torch.from_numpy(targets),
+        return {"pixel_values": torch.from_numpy(normalise_bgr(crop)), "targets": torch.from_numpy(targets),
                 "weights": torch.from_numpy(weights)}
 
 
