@@ -65,6 +65,8 @@ def training_arguments(frames: int, steps: int):
     ap.add_argument("--frames", type=int, default=frames)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--steps", type=int, default=steps)
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of loader figures, the kinds in turn within a "
+                    "round; medians, ranges and the ratios round by round are printed")
     ap.add_argument("--gpu-rate", type=float, help="a measured training rate of one's own GPU (per second), for the "
                     "GPU arithmetic (default: the benchmark's stated estimate and its source)")
     args = ap.parse_args()
@@ -88,6 +90,47 @@ def measured_in_child(script: str, *args: object) -> float:
     out = subprocess.run([sys.executable, script, "--measure", *map(str, args)], capture_output=True, text=True,
                          check=True)
     return float(out.stdout.strip().splitlines()[-1])
+
+
+def measured_in_rounds(script: str, kinds: tuple[str, ...], rounds: int, *args: object) -> dict[str, list[float]]:
+    """Each kind's figure (measured_in_child) `rounds` times, the kinds taken in turn within a
+    round: a machine whose speed drifts (a shared VM here: one figure moved 2x between runs)
+    moves every kind of a round alike, so the ratios of one round hold where the figures do not."""
+    out: dict[str, list[float]] = {k: [] for k in kinds}
+    for _ in range(rounds):
+        for kind in kinds:
+            out[kind].append(measured_in_child(script, kind, *args))
+    return out
+
+
+def median(values: list[float]) -> float:
+    ordered = sorted(values)
+    mid = len(ordered) // 2
+    return ordered[mid] if len(ordered) % 2 else (ordered[mid - 1] + ordered[mid]) / 2
+
+
+def spread(values: list[float], digits: int = 0) -> str:
+    """'median (min-max over N rounds)', or the one figure."""
+    if len(values) == 1:
+        return f"{values[0]:.{digits}f}"
+    return f"{median(values):.{digits}f} ({min(values):.{digits}f}-{max(values):.{digits}f})"
+
+
+def ratio_spread(a: list[float], b: list[float]) -> str:
+    """a / b round by round: 'median (min-max)' of the paired ratios."""
+    return spread([x / y for x, y in zip(a, b)], 2) + "x"
+
+
+def keep_freed_buffers(_worker_id: int = 0) -> None:
+    """glibc keeps freed blocks of up to 64 MiB in the heap (no mmap, no trim), so the next frame's
+    buffer is memory already mapped: a fresh 6 MB cv2.imread output otherwise costs ~1,500 page
+    faults, whether it does depends on glibc's sliding mmap threshold, i.e. on what the process did
+    before. A DataLoader worker_init_fn."""
+    import ctypes
+
+    libc = ctypes.CDLL("libc.so.6")
+    libc.mallopt(-3, 64 << 20)   # M_MMAP_THRESHOLD
+    libc.mallopt(-1, 256 << 20)  # M_TRIM_THRESHOLD
 
 
 def second_epoch_rate(loader, count) -> float:

@@ -7,7 +7,9 @@ in its own child process so its peak memory is its own; a child's time counts it
 bytecode cached as an installed package has it (benchmarks/_util.py). With --repeat N the two
 engines run in turn N times and the medians are printed. Prints time, peak RSS and the ratio.
 Targets: at least 20x faster than pycocotools on the dense scene (1,000 and 250 images), no more memory,
-and within 1.5x of a process that only parses the two files with orjson (printed beside it).
+and within 1.5x of a process that only parses the two files with orjson (printed beside it, with
+a process that parses them the same way and hands them to hotcoco with no check and no extra: what
+any evaluation on an orjson parse and this engine costs at least).
 """
 
 from __future__ import annotations
@@ -43,6 +45,33 @@ def child(engine: str, gt_path: str, dt_path: str, iou_type: str) -> None:
             with open(path, "rb") as fh:
                 orjson.loads(fh.read())
         stats = []
+    elif engine == "engine":  # the same parse, then hotcoco on it: no check, no extra, no column
+        import gc
+
+        import orjson
+        from hotcoco import COCO, COCOeval
+
+        gc.disable()  # as evaluate() runs
+        with open(gt_path, "rb") as fh:
+            data = orjson.loads(fh.read())
+        data["images"] = [{"id": im["id"]} for im in data["images"]]  # as ours: the engine needs the ids only
+        gt = COCO(data)
+        del data
+        with open(dt_path, "rb") as fh:
+            results = orjson.loads(fh.read())
+        # as ours: only each image's top maxDets (20, the keypoint default) reach the engine, the
+        # rest change no number (pycocotools' stable sort)
+        per_image: dict = {}
+        for r in results:
+            per_image.setdefault(r["image_id"], []).append(r)
+        results = [r for rs in per_image.values() for r in sorted(rs, key=lambda r: -r["score"])[:20]]
+        dt = gt.loadRes(results)
+        with contextlib.redirect_stdout(io.StringIO()):
+            ev = COCOeval(gt, dt, iou_type)
+            ev.evaluate()
+            ev.accumulate()
+            ev.summarize()
+        stats = [float(v) for v in ev.stats]
     else:
         from pycocotools.coco import COCO
         from pycocotools.cocoeval import COCOeval
@@ -92,24 +121,32 @@ def main() -> None:
                 gt_path, dt_path = Path(tmp) / "gt.json", Path(tmp) / "dt.json"
                 gt_path.write_text(json.dumps(gt))
                 dt_path.write_text(json.dumps(dets))
-                runs: dict[str, list[dict]] = {"ours": [], "parse": [], "pycocotools": []}
+                runs: dict[str, list[dict]] = {"ours": [], "parse": [], "engine": [], "pycocotools": []}
                 for _ in range(args.repeat):
                     for engine in runs:
                         out = subprocess.run([sys.executable, __file__, "--child", engine, str(gt_path), str(dt_path),
                                               iou_type], check=True, capture_output=True, text=True, env=env).stdout
                         runs[engine].append(json.loads(out.strip().splitlines()[-1]))
-                o, r, p = (median_run(runs[e]) for e in ("ours", "pycocotools", "parse"))
+                o, r, p, e = (median_run(runs[e]) for e in ("ours", "pycocotools", "parse", "engine"))
                 diff = max(abs(a - b) for a, b in zip(o["stats"], r["stats"]))
+                engine_diff = max(abs(a - b) for a, b in zip(e["stats"], r["stats"]))
                 each = ""
                 if args.repeat > 1:
                     ours_s = ", ".join(f"{x['seconds']:.2f}" for x in runs["ours"])
                     ref_s = ", ".join(f"{x['seconds']:.1f}" for x in runs["pycocotools"])
-                    each = f" | runs: ours {ours_s} s; pycocotools {ref_s} s"
+                    paired = [(a["seconds"] / b["seconds"], c["seconds"] / b["seconds"])
+                              for a, b, c in zip(runs["ours"], runs["parse"], runs["engine"])]
+                    ours_r, engine_r = (sorted(x[i] for x in paired) for i in (0, 1))
+                    each = (f" | runs: ours {ours_s} s; pycocotools {ref_s} s | against the parse round by round: ours "
+                            f"{ours_r[len(ours_r) // 2]:.2f}x ({ours_r[0]:.2f}-{ours_r[-1]:.2f}), hotcoco alone "
+                            f"{engine_r[len(engine_r) // 2]:.2f}x ({engine_r[0]:.2f}-{engine_r[-1]:.2f})")
                 print(f"{case:<8} {iou_type:<9} {len(gt['images']):>5} images {len(gt['annotations']):>7} persons "
                       f"{len(dets):>7} dets | flypose-data {o['seconds']:7.2f} s {o['rss_mb']:6.0f} MiB | "
                       f"pycocotools {r['seconds']:7.2f} s {r['rss_mb']:6.0f} MiB | "
                       f"{r['seconds'] / o['seconds']:5.1f}x faster | max |stat diff| {diff:.1e} | orjson parse of both "
-                      f"files {p['seconds']:.2f} s: ours {o['seconds'] / p['seconds']:.2f}x it{each}", flush=True)
+                      f"files {p['seconds']:.2f} s: ours {o['seconds'] / p['seconds']:.2f}x it; that parse then "
+                      f"hotcoco alone (no check, no extra; max |stat diff| {engine_diff:.1e}) {e['seconds']:.2f} s, "
+                      f"{e['seconds'] / p['seconds']:.2f}x it{each}", flush=True)
 
 
 def median_run(runs: list[dict]) -> dict:

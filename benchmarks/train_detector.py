@@ -19,7 +19,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import measured_in_child, second_epoch_rate, time_steps, training_arguments  # noqa: E402
+from _util import (measured_in_rounds, median, ratio_spread, second_epoch_rate, spread, time_steps,  # noqa: E402
+                   training_arguments)
 
 
 def _frames(root: Path, n: int) -> Path:
@@ -100,7 +101,7 @@ def _measure(kind: str, coco: str, root: str, workers: int, size: int) -> float:
     return images_per_second(data if kind == "ours" else BareLoader(data, size), workers)
 
 
-def loader_figures(n: int, size: int, rate: float, source: str) -> None:
+def loader_figures(n: int, size: int, rate: float, source: str, rounds: int) -> None:
     import math
     import os
 
@@ -112,11 +113,12 @@ def loader_figures(n: int, size: int, rate: float, source: str) -> None:
         data = DetectionDataset(coco, (size, size), images_root=tmp, augment="aerial_detection")
         per_core = 0.0
         for workers in sorted({1, 2, cores}):
-            ours, bare = (measured_in_child(__file__, kind, coco, tmp, workers, size) for kind in ("ours", "bare"))
-            per_core = per_core or ours / workers
+            f = measured_in_rounds(__file__, ("ours", "bare"), rounds, coco, tmp, workers, size)
+            per_core = per_core or median(f["ours"]) / workers
             print(f"loader  {len(data)} photograph-like 1920x1080 frames -> {size}x{size}, aerial_detection, {workers} "
-                  f"worker(s): DetectionDataset {ours:.1f} images/s ({ours / workers:.1f} per core), bare cv2 + "
-                  f"albumentations {bare:.1f}: {bare / ours:.2f}x its time (target within 1.3x)")
+                  f"worker(s), images/s, median (range) of {rounds} round(s): DetectionDataset {spread(f['ours'], 1)} "
+                  f"({median(f['ours']) / workers:.1f} per core), bare cv2 + albumentations {spread(f['bare'], 1)}: "
+                  f"{ratio_spread(f['bare'], f['ours'])} its time round by round (target within 1.3x)")
         need = math.ceil(rate / per_core) if per_core else 0
         print(f"gpu     RT-DETRv2-S training at {size} at {rate:.0f} images/s ({source}) needs {need} loader cores at "
               f"{per_core:.1f} images/s per core; this machine's {cores} deliver {per_core * cores:.1f}")
@@ -147,7 +149,7 @@ def main() -> None:
         step_figures("s", 1280, 8, args.steps, "cuda")
         step_figures("s", 1280, 16, args.steps, "cuda")
         return
-    loader_figures(args.frames, 1280, rate, source)
+    loader_figures(args.frames, 1280, rate, source, args.rounds)
     step_figures("tiny", 320, 2, args.steps, "cpu")
     step_figures("tiny", 1280, 1, max(3, args.steps // 3), "cpu")
 

@@ -12,7 +12,9 @@ persons of 30-200 px each, visited in a shuffled order as an epoch does. Measure
   RGB frame): the same results, the path it replaced;
 - the bare minimum done the usual way: `cv2.imread` of the whole frame and one `cv2.warpAffine`
   to 192x256 per person, nothing else.
-Each figure is measured in a process of its own. Then the GPU arithmetic: how many loader cores feed ViTPose-S training at a stated rate
+and the same bare minimum with glibc keeping freed buffers (no page faults for each frame).
+Each figure is measured in a process of its own, the kinds in turn, `--rounds` times (default 3):
+medians, ranges and the ratios round by round. Then the GPU arithmetic: how many loader cores feed ViTPose-S training at a stated rate
 (`--gpu-rate`, crops/s; the default and its source are printed). Prints figures only.
 """
 
@@ -23,7 +25,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import measured_in_child, second_epoch_rate, time_steps, training_arguments  # noqa: E402
+from _util import (keep_freed_buffers, measured_in_rounds, median, ratio_spread, second_epoch_rate,  # noqa: E402
+                   spread, time_steps, training_arguments)
 
 
 def _frames(root: Path, n: int) -> Path:
@@ -50,8 +53,9 @@ def whole_frame_dataset(*args, **kwargs):
     from flypose_data.train.pose import PoseDataset
 
     class WholeFrame(PoseDataset):
-        def crop(self, index):
-            return self.crop_whole_frame(index)
+        def crop_bgr(self, index):  # what __getitem__ normalises: a BGR view of the whole-frame crop
+            crop, keypoints = self.crop_whole_frame(index)
+            return crop[:, :, ::-1], keypoints
 
     return WholeFrame(*args, **kwargs)
 
@@ -78,7 +82,9 @@ class BareMinimum:
         return {"pixel_values": torch.from_numpy(crop), "targets": torch.zeros(1), "weights": torch.zeros(1)}
 
 
-KINDS = ("shuffled", "grouped", "whole", "bare")
+# bare_kept: the bare minimum with glibc keeping freed buffers (_util.keep_freed_buffers), the
+# fastest the usual way gets here; it is printed to show how far the bare figure itself moves
+KINDS = ("shuffled", "grouped", "whole", "bare", "bare_kept")
 
 
 def _measure(kind: str, coco: str, root: str, workers: int) -> float:
@@ -88,10 +94,11 @@ def _measure(kind: str, coco: str, root: str, workers: int) -> float:
         return crops_per_second(PoseDataset(coco, images_root=root, augment=True), workers, grouped=kind == "grouped")
     if kind == "whole":
         return crops_per_second(whole_frame_dataset(coco, images_root=root, augment=True), workers)
-    return crops_per_second(BareMinimum(PoseDataset(coco, images_root=root, augment=False)), workers)
+    return crops_per_second(BareMinimum(PoseDataset(coco, images_root=root, augment=False)), workers,
+                            keep_buffers=kind == "bare_kept")
 
 
-def crops_per_second(dataset, workers: int, grouped: bool = False) -> float:
+def crops_per_second(dataset, workers: int, grouped: bool = False, keep_buffers: bool = False) -> float:
     """Crops per second through a DataLoader of `workers` processes, persons shuffled (seeded), or
     in FrameGroupedSampler's order; the second of two epochs (the workers started, warm)."""
     import torch
@@ -101,7 +108,8 @@ def crops_per_second(dataset, workers: int, grouped: bool = False) -> float:
     g = torch.Generator().manual_seed(0)
     order = dict(sampler=FrameGroupedSampler(dataset)) if grouped else dict(shuffle=True, generator=g)
     loader = torch.utils.data.DataLoader(dataset, batch_size=32, num_workers=workers, collate_fn=collate,
-                                         persistent_workers=workers > 0, **order)
+                                         persistent_workers=workers > 0,
+                                         worker_init_fn=keep_freed_buffers if keep_buffers else None, **order)
     return second_epoch_rate(loader, lambda b: len(b["pixel_values"]))
 
 
@@ -159,13 +167,17 @@ def main() -> None:
         data = PoseDataset(coco, images_root=tmp, augment=True)
         per_core = {}
         for workers in sorted({1, 2, cores}):
-            full, grouped, whole, bare = (measured_in_child(__file__, kind, coco, tmp, workers) for kind in KINDS)
-            per_core[workers] = (full / workers, grouped / workers)
+            f = measured_in_rounds(__file__, KINDS, args.rounds, coco, tmp, workers)
+            per_core[workers] = (median(f["shuffled"]) / workers, median(f["grouped"]) / workers)
             print(f"crops   {len(data)} persons of {args.frames} photograph-like 1920x1080 frames, {workers} worker(s), "
-                  f"crops/s (per core): PoseDataset shuffled {full:.0f} ({full / workers:.0f}), frame-grouped "
-                  f"{grouped:.0f} ({grouped / workers:.0f}); the whole-frame Compose {whole:.0f}; bare imread + "
-                  f"warpAffine {bare:.0f}: shuffled {full / bare:.2f}x and grouped {grouped / bare:.2f}x the bare "
-                  f"minimum, shuffled {full / whole:.2f}x the whole-frame way")
+                  f"crops/s, median (range) of {args.rounds} round(s): PoseDataset shuffled {spread(f['shuffled'])}, "
+                  f"frame-grouped {spread(f['grouped'])}; the whole-frame Compose {spread(f['whole'])}; bare imread + "
+                  f"warpAffine {spread(f['bare'])}, with freed buffers kept {spread(f['bare_kept'])}")
+            print(f"ratio   {workers} worker(s), round by round: shuffled {ratio_spread(f['shuffled'], f['bare'])} and "
+                  f"grouped {ratio_spread(f['grouped'], f['bare'])} the bare minimum (against it with freed buffers "
+                  f"kept: {ratio_spread(f['shuffled'], f['bare_kept'])} and {ratio_spread(f['grouped'], f['bare_kept'])}); "
+                  f"shuffled {ratio_spread(f['shuffled'], f['whole'])} the whole-frame way; per core: shuffled "
+                  f"{median(f['shuffled']) / workers:.0f}, grouped {median(f['grouped']) / workers:.0f}")
         print(gpu_arithmetic(per_core[1][0], cores, rate, source + "; shuffled"))
         print(gpu_arithmetic(per_core[1][1], cores, rate, "the same; frame-grouped"))
     step_figures("tiny", 8, args.steps, "cpu")
