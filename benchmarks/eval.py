@@ -9,7 +9,8 @@ engines run in turn N times and the medians are printed. Prints time, peak RSS a
 Targets: at least 20x faster than pycocotools on the dense scene (1,000 and 250 images), no more memory,
 and within 1.5x of a process that only parses the two files with orjson (printed beside it, with
 a process that parses them the same way and hands them to hotcoco with no check and no extra: what
-any evaluation on an orjson parse and this engine costs at least).
+any evaluation on an orjson parse and this engine costs at least; and hotcoco reading the two files
+with its own parser, with nothing else).
 """
 
 from __future__ import annotations
@@ -72,6 +73,17 @@ def child(engine: str, gt_path: str, dt_path: str, iou_type: str) -> None:
             ev.accumulate()
             ev.summarize()
         stats = [float(v) for v in ev.stats]
+    elif engine == "engine_files":  # hotcoco reading both files itself (its Rust parser), nothing else
+        from hotcoco import COCO, COCOeval
+
+        gt = COCO(gt_path)
+        dt = gt.loadRes(dt_path).cap_detections_per_image(20)  # each image's top 20, as ours
+        with contextlib.redirect_stdout(io.StringIO()):
+            ev = COCOeval(gt, dt, iou_type)
+            ev.evaluate()
+            ev.accumulate()
+            ev.summarize()
+        stats = [float(v) for v in ev.stats]
     else:
         from pycocotools.coco import COCO
         from pycocotools.cocoeval import COCOeval
@@ -121,13 +133,13 @@ def main() -> None:
                 gt_path, dt_path = Path(tmp) / "gt.json", Path(tmp) / "dt.json"
                 gt_path.write_text(json.dumps(gt))
                 dt_path.write_text(json.dumps(dets))
-                runs: dict[str, list[dict]] = {"ours": [], "parse": [], "engine": [], "pycocotools": []}
+                runs: dict[str, list[dict]] = {"ours": [], "parse": [], "engine": [], "engine_files": [], "pycocotools": []}
                 for _ in range(args.repeat):
                     for engine in runs:
                         out = subprocess.run([sys.executable, __file__, "--child", engine, str(gt_path), str(dt_path),
                                               iou_type], check=True, capture_output=True, text=True, env=env).stdout
                         runs[engine].append(json.loads(out.strip().splitlines()[-1]))
-                o, r, p, e = (median_run(runs[e]) for e in ("ours", "pycocotools", "parse", "engine"))
+                o, r, p, e, f = (median_run(runs[e]) for e in ("ours", "pycocotools", "parse", "engine", "engine_files"))
                 diff = max(abs(a - b) for a, b in zip(o["stats"], r["stats"]))
                 engine_diff = max(abs(a - b) for a, b in zip(e["stats"], r["stats"]))
                 each = ""
@@ -146,7 +158,9 @@ def main() -> None:
                       f"{r['seconds'] / o['seconds']:5.1f}x faster | max |stat diff| {diff:.1e} | orjson parse of both "
                       f"files {p['seconds']:.2f} s: ours {o['seconds'] / p['seconds']:.2f}x it; that parse then "
                       f"hotcoco alone (no check, no extra; max |stat diff| {engine_diff:.1e}) {e['seconds']:.2f} s, "
-                      f"{e['seconds'] / p['seconds']:.2f}x it{each}", flush=True)
+                      f"{e['seconds'] / p['seconds']:.2f}x it; hotcoco reading the files itself {f['seconds']:.2f} s, "
+                      f"{f['seconds'] / p['seconds']:.2f}x it (max |stat diff| "
+                      f"{max(abs(a - b) for a, b in zip(f['stats'], r['stats'])):.1e}){each}", flush=True)
 
 
 def median_run(runs: list[dict]) -> dict:
