@@ -6,8 +6,9 @@
 The loader reads photograph-like 1920x1080 JPEGs (smooth shapes, quality 90, 30 persons each, a
 few don't-care regions) through DetectionDataset with the aerial_detection preset and a plain
 resize to 1280x1280, against bare cv2 + albumentations doing the same decode, channel swap,
-augmentation (the same Compose, called directly), resize and float tensor, at 1 and 2 workers;
-then the GPU arithmetic: how many loader cores feed RT-DETRv2-S training at 1280 at a stated rate
+augmentation (the same Compose, called directly), resize and float tensor, at 1 and 2 workers,
+each figure in a process of its own, the two in turn, `--rounds` times (default 3: medians, ranges
+and the ratio round by round); then the GPU arithmetic: how many loader cores feed RT-DETRv2-S training at 1280 at a stated rate
 (`--gpu-rate`, images/s; the default and its source are printed). Prints figures only; the
 machine is named in the output.
 """
