@@ -191,6 +191,27 @@ def test_gt_without_area_or_iscrowd():
     assert abs(res.stats[0] - full[0]) < 1e-9
 
 
+def test_a_null_area_is_filled_as_a_missing_one_and_said(tmp_path):
+    """"area": null was left to the engine and to the per-keypoint OKS, which read it as NaN (every
+    keypoint's mean OKS NaN, no warning); now it is w*h of the box, said, as for a missing area."""
+    gt = person_set(6, 3.0, seed=5, keypoints=True, crowd_fraction=0.0)
+    dets = detections(gt, seed=5, keypoints=True)
+    given = json.loads(json.dumps(gt))
+    for a in given["annotations"][::2]:
+        a["area"] = float(a["bbox"][2] * a["bbox"][3])  # what the fill gives, written out
+    nulled = json.loads(json.dumps(given))
+    for a in nulled["annotations"][::2]:
+        a["area"] = None
+    (tmp_path / "gt.json").write_text(json.dumps(nulled))
+    want = evaluate(given, dets, "keypoints")
+    for got in (evaluate(nulled, dets, "keypoints"), evaluate(tmp_path / "gt.json", dets, "keypoints")):
+        assert got.stats == want.stats
+        assert got.per_keypoint == want.per_keypoint
+        assert all(np.isfinite(v["mean_oks"]) for v in got.per_keypoint["keypoints"].values())
+        said = [w for w in got.warnings if "'area'" in w]
+        assert len(said) == 1 and f"{len(nulled['annotations'][::2])} annotation(s) had no 'area' (or a null one)" in said[0]
+
+
 def test_cli_eval_json_and_plot(tmp_path):
     gt = person_set(10, 5.0, seed=8)
     dets = detections(gt, seed=8)
@@ -281,6 +302,21 @@ def test_per_keypoint_pairs_are_pycocotools_matches(caps):
     for i, name in enumerate(ours["keypoints"]):
         assert ours["keypoints"][name]["count"] == counts[i]
         assert ours["keypoints"][name]["mean_oks"] == pytest.approx(sums[i] / counts[i], abs=1e-12)
+
+
+def test_per_keypoint_means_do_not_depend_on_the_order_the_engine_gives_its_pairs():
+    """hotcoco hands the matches over as a hash map, whose order changed from run to run: the means
+    then differed in their last digit between two runs of one evaluation (seen: 0.9458805767575713
+    and ...712). The pairs are summed in result order."""
+    from flypose_data.quality.evaluate import _inputs, _per_keypoint, _run_engine, parse_area_ranges
+
+    gt = person_set(25, (10, 40), seed=12, keypoints=True)
+    inp = _inputs(gt, detections(gt, seed=12, keypoints=True), "keypoints", None, None, None)
+    matches = _run_engine(inp.loaded, "keypoints", inp.caps, parse_area_ranges(None, "keypoints"), inp.sigmas).matches
+    items = list(matches.items())
+    orders = [items, items[::-1], sorted(items, key=lambda kv: kv[1]), items[1::2] + items[::2]]
+    tables = [_per_keypoint(dict(order), inp.loaded, inp.sigmas) for order in orders]
+    assert len(items) > 100 and all(t == tables[0] for t in tables[1:])
 
 
 @pytest.mark.parametrize("iou_type", ["bbox", "keypoints"])

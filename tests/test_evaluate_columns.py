@@ -139,7 +139,7 @@ def prepare_gt_reference(gt, source="ground truth", owned=False, category=None, 
         seen[a.get("id")] = i
         if not owned:
             a = dict(a)
-        if "area" not in a:
+        if a.get("area") is None:
             a["area"] = float(a["bbox"][2] * a["bbox"][3])
             missing_area += 1
         if "iscrowd" not in a:
@@ -161,8 +161,9 @@ def ground_truth(draw) -> dict:
     anns = []
     for _ in range(draw(st.integers(0, 7))):
         a = {"id": draw(st.integers(0, 5)), "image_id": 1, "bbox": [1, 2, draw(st.integers(0, 9)), 4]}
-        if draw(st.booleans()):
-            a["area"] = 12.5
+        area = draw(st.sampled_from(["absent", None, 12.5]))
+        if area != "absent":
+            a["area"] = area
         if draw(st.booleans()):
             a["iscrowd"] = draw(st.sampled_from([0, 1]))
         cat = draw(st.sampled_from(["absent", 1, 2]))

@@ -168,7 +168,9 @@ def prepare_gt(gt: dict, source: str = "ground truth", owned: bool = False,
     if not owned:
         anns = [dict(a) for a in anns]
     # the few records that lack a field are filled one by one; the rest are only looked at in C
-    missing_area = [a for a in anns if "area" not in a]
+    # a null area is no area (PersonSet reads it so); left as None the engine and the OKS of the
+    # per-keypoint table would each read it their own way (the latter as NaN)
+    missing_area = [a for a in anns if a.get("area") is None]
     for a in missing_area:
         a["area"] = float(a["bbox"][2] * a["bbox"][3])
     missing_crowd = [a for a in anns if "iscrowd" not in a]
@@ -193,7 +195,7 @@ def gt_warnings(source: str, missing_area: int, missing_crowd: int, missing_nkpt
     categories it left out, and an annotation with id 0 (at that index of the file)."""
     warnings = []
     if missing_area:
-        warnings.append(f"{source}: {missing_area} annotation(s) had no 'area'; used w*h of the box")
+        warnings.append(f"{source}: {missing_area} annotation(s) had no 'area' (or a null one); used w*h of the box")
     if missing_crowd:
         warnings.append(f"{source}: {missing_crowd} annotation(s) had no 'iscrowd'; used 0")
     if missing_nkpt:
@@ -656,8 +658,12 @@ def _per_keypoint(matches: dict[int, int], loaded: _Loaded, sigmas: list[float])
     """Mean OKS term per keypoint over pairs matched at OKS 0.5 (area all, last cap), GT v > 0."""
     k = len(sigmas)
     var = (2 * np.asarray(sigmas)) ** 2
+    # the pairs in result order: the engine hands them over in a hash map's order, which changes
+    # from run to run, and a float sum in another order differs in its last digit
     dt_idx = np.fromiter(matches.keys(), np.int64, len(matches))
-    gt_idx = loaded.gt_rows(np.fromiter(matches.values(), np.int64, len(matches)))
+    order = np.argsort(dt_idx)
+    dt_idx = dt_idx[order]
+    gt_idx = loaded.gt_rows(np.fromiter(matches.values(), np.int64, len(matches))[order])
     # matched to an ignored GT (quirk 1) is not a real pair
     real = (loaded.gt_crowd[gt_idx] == 0) & (loaded.gt_nkpt[gt_idx] > 0)
     dt_idx, gt_idx = dt_idx[real], gt_idx[real]
