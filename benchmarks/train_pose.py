@@ -7,7 +7,8 @@ The frames look like photographs (smooth shading and shapes, JPEG quality 90, 19
 persons of 30-200 px each, visited in a shuffled order as an epoch does. Measured, each in
 `--workers` loader processes:
 - the dataset (`PoseDataset`: flip, half-body, scale, rotation, shift, the 5-20 % downscale and
-  the heatmap targets), as it crops now (the window of the frame a crop samples);
+  the heatmap targets), as it crops now (the window of the frame a crop samples, decoded alone
+  where a libturbojpeg 3 is found), and decoding whole frames (`region_decode=False`);
 - the same dataset the usual albumentations way (`crop_whole_frame`: the Compose on the whole
   RGB frame): the same results, the path it replaced;
 - the bare minimum done the usual way: `cv2.imread` of the whole frame and one `cv2.warpAffine`
@@ -84,7 +85,8 @@ class BareMinimum:
 
 # bare_kept: the bare minimum with glibc keeping freed buffers (_util.keep_freed_buffers), the
 # fastest the usual way gets here; it is printed to show how far the bare figure itself moves
-KINDS = ("shuffled", "grouped", "whole", "bare", "bare_kept")
+# shuffled_frames: the dataset decoding whole frames (region_decode=False), as where no libturbojpeg 3 is found
+KINDS = ("shuffled", "shuffled_frames", "grouped", "whole", "bare", "bare_kept")
 
 
 def _measure(kind: str, coco: str, root: str, workers: int) -> float:
@@ -92,6 +94,8 @@ def _measure(kind: str, coco: str, root: str, workers: int) -> float:
 
     if kind in ("shuffled", "grouped"):
         return crops_per_second(PoseDataset(coco, images_root=root, augment=True), workers, grouped=kind == "grouped")
+    if kind == "shuffled_frames":
+        return crops_per_second(PoseDataset(coco, images_root=root, augment=True, region_decode=False), workers)
     if kind == "whole":
         return crops_per_second(whole_frame_dataset(coco, images_root=root, augment=True), workers)
     return crops_per_second(BareMinimum(PoseDataset(coco, images_root=root, augment=False)), workers,
@@ -165,17 +169,24 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         coco = _frames(Path(tmp), args.frames)
         data = PoseDataset(coco, images_root=tmp, augment=True)
+        from flypose_data.utils.jpeg_region import region_decoder
+
+        found = region_decoder()
+        decoding = f"windows decoded by {found.library}" if found else "no libturbojpeg 3: whole frames"
         per_core = {}
         for workers in sorted({1, 2, cores}):
             f = measured_in_rounds(__file__, KINDS, args.rounds, coco, tmp, workers)
             per_core[workers] = (median(f["shuffled"]) / workers, median(f["grouped"]) / workers)
             print(f"crops   {len(data)} persons of {args.frames} photograph-like 1920x1080 frames, {workers} worker(s), "
-                  f"crops/s, median (range) of {args.rounds} round(s): PoseDataset shuffled {spread(f['shuffled'])}, "
+                  f"crops/s, median (range) of {args.rounds} round(s): PoseDataset shuffled {spread(f['shuffled'])} "
+                  f"({decoding}), decoding whole frames {spread(f['shuffled_frames'])}, "
                   f"frame-grouped {spread(f['grouped'])}; the whole-frame Compose {spread(f['whole'])}; bare imread + "
                   f"warpAffine {spread(f['bare'])}, with freed buffers kept {spread(f['bare_kept'])}")
             print(f"ratio   {workers} worker(s), round by round: shuffled {ratio_spread(f['shuffled'], f['bare'])} and "
                   f"grouped {ratio_spread(f['grouped'], f['bare'])} the bare minimum (against it with freed buffers "
                   f"kept: {ratio_spread(f['shuffled'], f['bare_kept'])} and {ratio_spread(f['grouped'], f['bare_kept'])}); "
+                  f"decoding whole frames, shuffled {ratio_spread(f['shuffled_frames'], f['bare'])} and "
+                  f"{ratio_spread(f['shuffled_frames'], f['bare_kept'])}; "
                   f"shuffled {ratio_spread(f['shuffled'], f['whole'])} the whole-frame way; per core: shuffled "
                   f"{median(f['shuffled']) / workers:.0f}, grouped {median(f['grouped']) / workers:.0f}")
         print(gpu_arithmetic(per_core[1][0], cores, rate, source + "; shuffled"))

@@ -141,3 +141,85 @@ def test_the_frame_cache_and_the_frame_grouped_order_change_no_item(frames):
         b, kb = cold.crop(i)
         assert np.array_equal(a, b) and np.array_equal(ka, kb)
     assert len(d._frames) <= d.frame_cache and not cold._frames
+
+
+def _exif_orientation_segment(orientation: int) -> bytes:
+    """An APP1 'Exif' segment whose IFD0 holds only the orientation tag (little-endian TIFF)."""
+    import struct
+
+    tiff = b"II*\x00" + struct.pack("<I", 8) + struct.pack("<H", 1) + struct.pack("<HHIHH", 0x0112, 3, 1, orientation, 0)
+    tiff += struct.pack("<I", 0)
+    body = b"Exif\x00\x00" + tiff
+    return b"\xff\xe1" + struct.pack(">H", len(body) + 2) + body
+
+
+def test_a_decoded_window_is_that_window_of_opencvs_frame(frames):
+    """RegionDecoder.window against cv2.imread's whole frame, byte for byte, on windows anywhere
+    (every edge and corner too, and 1 px ones); without its margin most windows differ at their
+    edges (seen: 36 of 322 equal), where chroma upsampling reads across the region's edge."""
+    from flypose_data.utils.jpeg_region import region_decoder
+
+    decoder = region_decoder()
+    assert decoder is not None, "no libturbojpeg 3: pip install flypose-data[fastjpeg] (the test extra has it)"
+    rng = np.random.default_rng(1)
+    for path in sorted(frames.glob("*.jpg")):
+        data, full = path.read_bytes(), cv2.imread(str(path))
+        h, w = full.shape[:2]
+        windows = [(0, 0, w, h), (0, 0, 1, 1), (w - 1, h - 1, w, h), (0, h - 9, 37, h), (w - 21, 0, w, 50)]
+        for _ in range(20):
+            x0, y0 = int(rng.integers(0, w - 1)), int(rng.integers(0, h - 1))
+            windows.append((x0, y0, int(rng.integers(x0 + 1, w + 1)), int(rng.integers(y0 + 1, h + 1))))
+        assert decoder.size(data) == (w, h)
+        for x0, y0, x1, y1 in windows:
+            got = decoder.window(data, x0, y0, x1, y1)
+            assert got is not None and np.array_equal(got, full[y0:y1, x0:x1]), (path.name, x0, y0, x1, y1)
+
+
+def test_window_decoded_crops_are_the_whole_frame_crops_pixel_for_pixel(frames, monkeypatch):
+    """Every crop made from a decode of its window only (libjpeg-turbo 3's cropping region) holds
+    the bytes of the Compose on OpenCV's whole RGB frame: flips, downscales, persons across every
+    edge. The test extra installs a libturbojpeg 3 (the turbojpeg wheel's)."""
+    from flypose_data.utils import jpeg_region
+
+    decoder = jpeg_region.region_decoder()
+    assert decoder is not None, "no libturbojpeg 3: pip install flypose-data[fastjpeg] (the test extra has it)"
+    calls = []
+    real = jpeg_region.RegionDecoder.window
+    monkeypatch.setattr(jpeg_region.RegionDecoder, "window", lambda self, *a: calls.append(a) or real(self, *a))
+    d = PoseDataset(frames / "frames.json", images_root=frames, augment=True, downscale_p=0.7, region_decode=True,
+                    frame_cache=0)
+    for epoch in (0, 1):
+        d.set_epoch(epoch)
+        for i in np.random.default_rng(epoch).permutation(len(d)).tolist():
+            d._last_file = None  # as in a shuffled epoch: the previous person was of another frame
+            got, kp = d.crop(i)
+            ref, ref_kp = _reference_crop(d, i)
+            assert np.array_equal(got, ref), (epoch, i, int((got != ref).sum()))
+            assert np.array_equal(kp, ref_kp), (epoch, i)
+    assert len(calls) > 1.5 * len(d)  # (a crop wholly beyond its frame needs no pixels)
+
+
+def test_the_window_decoder_leaves_to_opencv_what_it_would_read_otherwise(frames, tmp_path):
+    """An EXIF orientation (OpenCV turns the frame), a truncated file, a PNG: whole-frame decodes,
+    with the usual error for the truncated one."""
+    import shutil
+
+    from flypose_data.utils.errors import FlyposeError
+    from flypose_data.utils.jpeg_region import exif_orientation, region_decoder
+
+    decoder = region_decoder()
+    assert decoder is not None, "no libturbojpeg 3: pip install flypose-data[fastjpeg] (the test extra has it)"
+    plain = next(frames.glob("*.jpg")).read_bytes()
+    turned = plain[:2] + _exif_orientation_segment(6) + plain[2:]
+    assert exif_orientation(plain) is None and exif_orientation(turned) == 6
+    assert decoder.size(plain) == (640, 360) and decoder.size(turned) is None
+    assert decoder.size(plain[:2] + _exif_orientation_segment(1) + plain[2:]) == (640, 360)
+    assert decoder.size(cv2.imencode(".png", np.zeros((4, 4, 3), np.uint8))[1].tobytes()) is None
+    for f in frames.iterdir():
+        shutil.copy(f, tmp_path / f.name)
+    d = PoseDataset(tmp_path / "frames.json", images_root=tmp_path, augment=False, region_decode=True)
+    k, _ = d.samples[0]
+    name = d.persons.image_records[k]["file_name"]
+    (tmp_path / name).write_bytes(plain[: len(plain) // 2])
+    with pytest.raises(FlyposeError, match="truncated"):
+        d.crop(0)

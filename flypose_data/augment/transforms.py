@@ -259,12 +259,11 @@ class TopDownAffine(DualTransform):
                              borderMode=cv2.BORDER_CONSTANT, borderValue=self.border_value)
         return out if out.ndim == img.ndim else out[..., None]
 
-    def apply_window(self, frame: np.ndarray, matrix: np.ndarray, flipped: bool = False) -> np.ndarray:
-        """`apply` on `frame` (or on it mirrored, `flipped`: HorizontalFlipKeypoints' image) that reads
-        only the window the crop samples: the crop's corners mapped back, 2 px more on each side,
-        clipped to the frame, so every bilinear footprint lies in the window or beyond the frame's
-        edge, as in the whole frame. The window's offset goes into the matrix (a translation)."""
-        h, w = frame.shape[:2]
+    def window(self, shape: Sequence[int], matrix: np.ndarray) -> tuple[int, int, int, int] | None:
+        """(x0, y0, x1, y1) of the frame of `shape` that the crop samples: its corners mapped back,
+        2 px more on each side, clipped to the frame, so every bilinear footprint lies in the window
+        or beyond the frame's edge, as in the whole frame. None when the crop lies wholly beyond it."""
+        h, w = shape[:2]
         out_w, out_h = self.input_size
         inv = cv2.invertAffineTransform(np.asarray(matrix, np.float64))
         corners = np.array([[0, 0], [out_w - 1, 0], [0, out_h - 1], [out_w - 1, out_h - 1]], np.float64)
@@ -273,10 +272,17 @@ class TopDownAffine(DualTransform):
         x1 = int(max(min(math.ceil(src[:, 0].max()) + 3, w), x0))
         y0 = int(min(max(math.floor(src[:, 1].min()) - 2, 0), h))
         y1 = int(max(min(math.ceil(src[:, 1].max()) + 3, h), y0))
-        if x1 - x0 < 1 or y1 - y0 < 1:  # the crop lies wholly beyond the frame: all border
-            shape = (out_h, out_w) + frame.shape[2:]
-            return np.full(shape, self.border_value, frame.dtype)
-        part = frame[y0:y1, w - x1:w - x0][:, ::-1] if flipped else frame[y0:y1, x0:x1]
+        if x1 - x0 < 1 or y1 - y0 < 1:
+            return None
+        return x0, y0, x1, y1
+
+    def beyond_frame(self, shape: Sequence[int], dtype) -> np.ndarray:
+        """The crop of a window wholly beyond the frame: all border."""
+        return np.full((self.input_size[1], self.input_size[0]) + tuple(shape[2:]), self.border_value, dtype)
+
+    def apply_part(self, part: np.ndarray, matrix: np.ndarray, x0: int, y0: int) -> np.ndarray:
+        """`apply` on the frame's [y0:y1, x0:x1] (`part`, of the frame as the crop sees it, mirrored
+        when flipped), the offset moved into the matrix (a translation)."""
         shifted = np.array(matrix, np.float64)
         shifted[:, 2] += shifted[:, :2] @ np.array([x0, y0], np.float64)
         return self.apply(np.ascontiguousarray(part), shifted)

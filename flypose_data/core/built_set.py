@@ -202,6 +202,11 @@ class BuiltSet(_ManifestImages):
 def read_image(images: ImageLocator, file_name: str):
     """The BGR image of `file_name` (OpenCV), checked against the locator's roots first: a name
     that climbs out, or a symlink that leaves the roots, is refused, never read."""
+    return decode_image(image_path(images, file_name))
+
+
+def image_path(images: ImageLocator, file_name: str) -> Path:
+    """The checked path of `file_name` (read_image's checks: inside the roots, on disk)."""
     path = images.path(file_name)
     if path is None:
         raise FlyposeError(f"image {file_name!r} is absolute, climbs out of {images.describe()} or holds a NUL byte; refused")
@@ -209,7 +214,7 @@ def read_image(images: ImageLocator, file_name: str):
         raise FlyposeError(f"{path} resolves outside {images.describe()}; refused")
     if not path.exists():
         raise FlyposeError(f"{path}: image not found (check --images-root, or the build's image roots)")
-    return decode_image(path)
+    return path
 
 
 def missing_images(persons: PersonSet, images: ImageLocator, what: str, consequence: str) -> None:

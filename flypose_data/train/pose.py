@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.built_set import BuiltSet, load_with_images, read_image
+from ..core.built_set import BuiltSet, image_path, load_with_images, read_image
 from ..core.keypoints import NUM_KEYPOINTS, OKS_SIGMAS, flip_permutation
 from ..utils.errors import FlyposeError
 from ..utils.io import read_json, write_json
@@ -217,11 +217,15 @@ class PoseDataset:
                  downscale: tuple[float, float] | None = (0.05, 0.20), downscale_mode: str = "resolution",
                  downscale_p: float = 0.5, scale_range: tuple[float, float] = (0.5, 1.5), rotate_limit: float = 40.0,
                  shift_limit: float = 0.16, half_body_p: float = 0.3, sigma: float = 2.0, seed: int = 0,
-                 frame_cache: int = 2):
+                 frame_cache: int = 2, region_decode: bool | None = None):
         self.persons, self.images = load_with_images(data, images_root)
         self.samples = _persons(self.persons)
         self.frame_cache = max(0, int(frame_cache))
         self._frames: dict[str, np.ndarray] = {}  # file name -> BGR frame, the last used last
+        # None: decode only a person's window of a JPEG where libturbojpeg 3 is found
+        # (utils.jpeg_region), the whole frame otherwise; True: it must be found; False: never
+        self.region_decode = region_decode
+        self._last_file: str | None = None
         self.padding, self.sigma, self.seed, self.epoch = padding, sigma, seed, 0
         self.augment, self.half_body_p = augment, half_body_p
         self._transform_args = dict(downscale=downscale, downscale_mode=downscale_mode, downscale_p=downscale_p,
@@ -267,13 +271,46 @@ class PoseDataset:
         return np.ascontiguousarray(crop_bgr[:, :, ::-1]), keypoints  # to RGB: every step works per channel
 
     def crop_bgr(self, index: int) -> tuple[np.ndarray, np.ndarray]:
-        """`crop` before its channels are turned to RGB (the item normalises it straight from BGR)."""
+        """`crop` before its channels are turned to RGB (the item normalises it straight from BGR).
+
+        A person whose frame is neither cached nor the one just read (an epoch's shuffled order)
+        is cropped from a decode of its window only, where the region decoder reads the file as
+        OpenCV would; otherwise the whole frame is decoded (and kept: the frame-grouped order
+        decodes each frame once)."""
         from ..augment.transforms import shape_only
 
         file_name, ann = self._sample(index)
+        region = self._region_source(file_name)
+        if region is not None:
+            decoder, data, (w, h) = region
+            out = self._apply(shape_only((h, w, 3)), ann)
+            pixels = self._pixels((h, w, 3), lambda x0, y0, x1, y1: decoder.window(data, x0, y0, x1, y1), out.applied)
+            if pixels is not None:
+                return pixels, _keypoints_of(out)
         frame = self._frame(file_name)  # BGR, never written to
         out = self._apply(shape_only(frame.shape), ann)
-        return self._pixels(frame, out.applied), _keypoints_of(out)
+        return self._pixels(frame.shape, lambda x0, y0, x1, y1: frame[y0:y1, x0:x1], out.applied), _keypoints_of(out)
+
+    def _region_source(self, file_name: str):
+        """(decoder, the file's bytes, (w, h)) when this person's window is to be decoded alone, else None."""
+        from ..utils.images import is_truncated
+        from ..utils.jpeg_region import region_decoder
+
+        last, self._last_file = self._last_file, file_name
+        if self.region_decode is False or file_name in self._frames or file_name == last:
+            return None
+        decoder = region_decoder()
+        if decoder is None:
+            if self.region_decode:
+                raise FlyposeError("region_decode=True: no libturbojpeg 3 found (set FLYPOSE_TURBOJPEG to one, or "
+                                   "pip install flypose-data[fastjpeg]); region_decode=None decodes whole frames then")
+            return None
+        try:
+            data = image_path(self.images, file_name).read_bytes()
+        except (OSError, FlyposeError):
+            return None  # the whole-frame path reads it again and says what is wrong
+        size = None if is_truncated(data) else decoder.size(data)
+        return None if size is None else (decoder, data, size)
 
     def crop_whole_frame(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """`crop` the usual albumentations way: the whole frame turned to RGB, the Compose run on it.
@@ -308,13 +345,24 @@ class PoseDataset:
 
         return apply_to_annotations(self.transform(), image, [ann])
 
-    def _pixels(self, frame: np.ndarray, applied: list) -> np.ndarray:
+    def _pixels(self, shape: tuple[int, ...], part_of, applied: list) -> np.ndarray | None:
         """The crop's BGR pixels from the params the Compose applied (in its order: flip, affine,
-        downscale): a new array, never a view of the frame."""
+        downscale), reading the frame of `shape` through `part_of(x0, y0, x1, y1)` (its pixels
+        [y0:y1, x0:x1], or None: then so is the crop): a new array, never a view of the frame."""
         steps = {type(t).__name__: t for t in self.transform().transforms}
         done = dict(applied)
-        affine = steps["TopDownAffine"]
-        crop = affine.apply_window(frame, done["TopDownAffine"]["matrix"], "HorizontalFlipKeypoints" in done)
+        affine, matrix = steps["TopDownAffine"], done["TopDownAffine"]["matrix"]
+        box = affine.window(shape, matrix)
+        if box is None:
+            crop = affine.beyond_frame(shape, np.uint8)
+        else:
+            x0, y0, x1, y1 = box  # of the frame as the crop sees it: mirrored when flipped
+            flipped = "HorizontalFlipKeypoints" in done
+            w = shape[1]
+            part = part_of(w - x1, y0, w - x0, y1) if flipped else part_of(x0, y0, x1, y1)
+            if part is None:
+                return None
+            crop = affine.apply_part(part[:, ::-1] if flipped else part, matrix, x0, y0)
         if "AerialDownscale" in done:
             crop = steps["AerialDownscale"].apply(crop, **done["AerialDownscale"])
         return crop
