@@ -50,7 +50,7 @@ def child(engine: str, gt_path: str, dt_path: str, iou_type: str) -> None:
         import gc
 
         import orjson
-        from hotcoco import COCO, COCOeval
+        from hotcoco import COCO
 
         gc.disable()  # as evaluate() runs
         with open(gt_path, "rb") as fh:
@@ -67,23 +67,13 @@ def child(engine: str, gt_path: str, dt_path: str, iou_type: str) -> None:
             per_image.setdefault(r["image_id"], []).append(r)
         results = [r for rs in per_image.values() for r in sorted(rs, key=lambda r: -r["score"])[:20]]
         dt = gt.loadRes(results)
-        with contextlib.redirect_stdout(io.StringIO()):
-            ev = COCOeval(gt, dt, iou_type)
-            ev.evaluate()
-            ev.accumulate()
-            ev.summarize()
-        stats = [float(v) for v in ev.stats]
+        stats = hotcoco_stats(gt, dt, iou_type)
     elif engine == "engine_files":  # hotcoco reading both files itself (its Rust parser), nothing else
-        from hotcoco import COCO, COCOeval
+        from hotcoco import COCO
 
         gt = COCO(gt_path)
         dt = gt.loadRes(dt_path).cap_detections_per_image(20)  # each image's top 20, as ours
-        with contextlib.redirect_stdout(io.StringIO()):
-            ev = COCOeval(gt, dt, iou_type)
-            ev.evaluate()
-            ev.accumulate()
-            ev.summarize()
-        stats = [float(v) for v in ev.stats]
+        stats = hotcoco_stats(gt, dt, iou_type)
     else:
         from pycocotools.coco import COCO
         from pycocotools.cocoeval import COCOeval
@@ -96,6 +86,18 @@ def child(engine: str, gt_path: str, dt_path: str, iou_type: str) -> None:
             ev.summarize()
         stats = [float(v) for v in ev.stats]
     print(json.dumps({"seconds": time.perf_counter() - t, "stats": stats, "rss_mb": peak_mb()}))
+
+
+def hotcoco_stats(gt, dt, iou_type: str) -> list[float]:
+    """hotcoco's evaluate, accumulate and summarize at its defaults: the 12 stats."""
+    from hotcoco import COCOeval
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        ev = COCOeval(gt, dt, iou_type)
+        ev.evaluate()
+        ev.accumulate()
+        ev.summarize()
+    return [float(v) for v in ev.stats]
 
 
 def peak_mb() -> float:
