@@ -173,6 +173,13 @@ def test_a_decoded_window_is_that_window_of_opencvs_frame(frames):
         for x0, y0, x1, y1 in windows:
             got = decoder.window(data, x0, y0, x1, y1)
             assert got is not None and np.array_equal(got, full[y0:y1, x0:x1]), (path.name, x0, y0, x1, y1)
+    # a grey JPEG, and one with 4:4:4 chroma: OpenCV's three channels too
+    for data in (cv2.imencode(".jpg", cv2.cvtColor(full, cv2.COLOR_BGR2GRAY))[1].tobytes(),
+                 cv2.imencode(".jpg", full, [cv2.IMWRITE_JPEG_SAMPLING_FACTOR, cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444])[1].tobytes()):
+        opencv = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        assert decoder.size(data) == (w, h)
+        for x0, y0, x1, y1 in windows:
+            assert np.array_equal(decoder.window(data, x0, y0, x1, y1), opencv[y0:y1, x0:x1]), (x0, y0, x1, y1)
 
 
 def test_window_decoded_crops_are_the_whole_frame_crops_pixel_for_pixel(frames, monkeypatch):
@@ -200,8 +207,8 @@ def test_window_decoded_crops_are_the_whole_frame_crops_pixel_for_pixel(frames, 
 
 
 def test_the_window_decoder_leaves_to_opencv_what_it_would_read_otherwise(frames, tmp_path):
-    """An EXIF orientation (OpenCV turns the frame), a truncated file, a PNG: whole-frame decodes,
-    with the usual error for the truncated one."""
+    """An EXIF orientation (OpenCV turns the frame), a progressive JPEG, a PNG, a truncated file:
+    whole-frame decodes, with the usual error for the truncated one."""
     import shutil
 
     from flypose_data.utils.errors import FlyposeError
@@ -215,6 +222,9 @@ def test_the_window_decoder_leaves_to_opencv_what_it_would_read_otherwise(frames
     assert decoder.size(plain) == (640, 360) and decoder.size(turned) is None
     assert decoder.size(plain[:2] + _exif_orientation_segment(1) + plain[2:]) == (640, 360)
     assert decoder.size(cv2.imencode(".png", np.zeros((4, 4, 3), np.uint8))[1].tobytes()) is None
+    frame = cv2.imread(str(next(frames.glob("*.jpg"))))
+    progressive = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()
+    assert decoder.size(progressive) is None and decoder.size(cv2.imencode(".jpg", frame)[1].tobytes()) == (640, 360)
     for f in frames.iterdir():
         shutil.copy(f, tmp_path / f.name)
     d = PoseDataset(tmp_path / "frames.json", images_root=tmp_path, augment=False, region_decode=True)

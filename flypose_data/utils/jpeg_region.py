@@ -9,7 +9,7 @@ libturbojpeg, and the one the `turbojpeg` wheel bundles (`pip install flypose-da
 The pixels are OpenCV's: both are libjpeg-turbo with the same IDCT and chroma upsampling, and the
 window is decoded with 8 px more on each side (the upsampling reads across a crop's edge;
 tests/test_pose_loader.py compares every window with OpenCV's whole frame). Anything this does not
-decode the way OpenCV does (not a baseline/progressive YCbCr or grey JPEG, an EXIF orientation
+decode the way OpenCV does (not an 8-bit baseline YCbCr or grey JPEG, an EXIF orientation
 other than 1, which OpenCV applies, any decoder warning or error) returns None, and the caller
 decodes the file the usual way, with the usual errors.
 """
@@ -29,6 +29,7 @@ MARGIN = 8  # px decoded beyond the window on each side: chroma upsampling reads
 _MCU_WIDTH = (8, 16, 16, 8, 8, 32, 8)  # by TurboJPEG subsampling id (444, 422, 420, gray, 440, 411, 441)
 _INIT_DECOMPRESS, _PIXEL_BGR = 1, 1
 _P_SUBSAMP, _P_WIDTH, _P_HEIGHT, _P_STOP_ON_WARNING, _P_COLORSPACE = 4, 5, 6, 0, 8
+_P_PRECISION, _P_PROGRESSIVE, _P_ARITHMETIC, _P_LOSSLESS = 7, 12, 14, 15
 _YCBCR, _GRAY = 1, 2
 
 
@@ -64,6 +65,11 @@ class RegionDecoder:
         if self._lib.tj3Get(h, _P_COLORSPACE) not in (_YCBCR, _GRAY) or exif_orientation(data) not in (None, 1):
             return None
         if not 0 <= self._lib.tj3Get(h, _P_SUBSAMP) < len(_MCU_WIDTH):
+            return None
+        # what the tests compare with OpenCV: 8-bit baseline Huffman (a progressive file decodes
+        # all its coefficients for any window: little to gain)
+        get = self._lib.tj3Get
+        if (get(h, _P_PRECISION), get(h, _P_PROGRESSIVE), get(h, _P_ARITHMETIC), get(h, _P_LOSSLESS)) != (8, 0, 0, 0):
             return None
         return self._lib.tj3Get(h, _P_WIDTH), self._lib.tj3Get(h, _P_HEIGHT)
 
