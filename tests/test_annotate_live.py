@@ -456,9 +456,14 @@ class _Annotator:
         time.sleep(2)
 
     def _wait(self, what, fn, timeout=90):
+        from selenium.common.exceptions import StaleElementReferenceException
+
         deadline = time.time() + timeout
         while time.time() < deadline:
-            got = fn()
+            try:
+                got = fn()
+            except StaleElementReferenceException:  # the page re-rendered between finding and reading: look again
+                got = None
             if got:
                 return got
             time.sleep(0.5)
