@@ -206,6 +206,24 @@ def test_window_decoded_crops_are_the_whole_frame_crops_pixel_for_pixel(frames, 
     assert len(calls) > 1.5 * len(d)  # (a crop wholly beyond its frame needs no pixels)
 
 
+def test_a_window_decode_that_stops_gives_the_whole_frame_crop(frames, monkeypatch):
+    """Where the decoder stops inside a file (a decoder warning, a region it refuses), the crop is
+    the one a whole-frame run makes: the same params, not a second draw of the Compose."""
+    from flypose_data.utils import jpeg_region
+
+    assert jpeg_region.region_decoder() is not None, "no libturbojpeg 3: pip install flypose-data[fastjpeg]"
+    monkeypatch.setattr(jpeg_region.RegionDecoder, "window", lambda self, *a: None)
+    d = PoseDataset(frames / "frames.json", images_root=frames, augment=True, downscale_p=0.7, region_decode=True,
+                    frame_cache=0)
+    plain = PoseDataset(frames / "frames.json", images_root=frames, augment=True, downscale_p=0.7, region_decode=False,
+                        frame_cache=0)
+    for i in range(len(d)):
+        d._last_file = None  # the window path is tried for every person
+        got, kp = d.crop(i)
+        want, want_kp = plain.crop(i)
+        assert np.array_equal(got, want) and np.array_equal(kp, want_kp), i
+
+
 def test_the_window_decoder_leaves_to_opencv_what_it_would_read_otherwise(frames, tmp_path):
     """An EXIF orientation (OpenCV turns the frame), a progressive JPEG, a PNG, a truncated file:
     whole-frame decodes, with the usual error for the truncated one."""

@@ -287,6 +287,9 @@ class PoseDataset:
             pixels = self._pixels((h, w, 3), lambda x0, y0, x1, y1: decoder.window(data, x0, y0, x1, y1), out.applied)
             if pixels is not None:
                 return pixels, _keypoints_of(out)
+            # the decoder stopped inside the file: the whole frame, with the Compose seeded afresh
+            # (its draw above advanced the seed), so the crop is the one a whole-frame run makes
+            file_name, ann = self._sample(index)
         frame = self._frame(file_name)  # BGR, never written to
         out = self._apply(shape_only(frame.shape), ann)
         return self._pixels(frame.shape, lambda x0, y0, x1, y1: frame[y0:y1, x0:x1], out.applied), _keypoints_of(out)
