@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import glob
 import os
 import struct
@@ -59,19 +60,18 @@ class RegionDecoder:
 
     def size(self, data: bytes) -> tuple[int, int] | None:
         """(width, height) when this decoder reads `data` as OpenCV does, else None."""
-        h = self._tj()
+        h, get = self._tj(), self._lib.tj3Get
         if data[:2] != b"\xff\xd8" or self._lib.tj3DecompressHeader(h, data, len(data)) != 0:
             return None
-        if self._lib.tj3Get(h, _P_COLORSPACE) not in (_YCBCR, _GRAY) or exif_orientation(data) not in (None, 1):
+        if get(h, _P_COLORSPACE) not in (_YCBCR, _GRAY) or exif_orientation(data) not in (None, 1):
             return None
-        if not 0 <= self._lib.tj3Get(h, _P_SUBSAMP) < len(_MCU_WIDTH):
+        if not 0 <= get(h, _P_SUBSAMP) < len(_MCU_WIDTH):
             return None
         # what the tests compare with OpenCV: 8-bit baseline Huffman (a progressive file decodes
         # all its coefficients for any window: little to gain)
-        get = self._lib.tj3Get
         if (get(h, _P_PRECISION), get(h, _P_PROGRESSIVE), get(h, _P_ARITHMETIC), get(h, _P_LOSSLESS)) != (8, 0, 0, 0):
             return None
-        return self._lib.tj3Get(h, _P_WIDTH), self._lib.tj3Get(h, _P_HEIGHT)
+        return get(h, _P_WIDTH), get(h, _P_HEIGHT)
 
     def window(self, data: bytes, x0: int, y0: int, x1: int, y1: int) -> np.ndarray | None:
         """The BGR pixels [y0:y1, x0:x1] of the decoded frame (a view), or None where the decoder
@@ -138,19 +138,12 @@ def _candidates() -> list[str]:
     return found
 
 
-_DECODER: list[RegionDecoder | None] = []
-
-
+@functools.cache
 def region_decoder() -> RegionDecoder | None:
     """The first libturbojpeg with the TurboJPEG 3 API among the candidates, or None; found once."""
-    if not _DECODER:
-        decoder = None
-        for path in _candidates():
-            try:
-                if hasattr(ctypes.CDLL(path), "tj3SetCroppingRegion"):
-                    decoder = RegionDecoder(path)
-                    break
-            except OSError:
-                continue
-        _DECODER.append(decoder)
-    return _DECODER[0]
+    for path in _candidates():
+        try:
+            return RegionDecoder(path)
+        except (OSError, AttributeError):  # not loadable, or a TurboJPEG 2 (no tj3 functions)
+            continue
+    return None
