@@ -73,6 +73,21 @@ def frames_file(results: str | Path) -> Path:
     return Path(results).with_name(Path(results).stem + ".frames.json")
 
 
+def frames_of(results: str | Path) -> tuple[Any, bool | None]:
+    """predict's companion of the results file `results` (RESULTS.frames.json, read), or None
+    where there is none; and whether it is that file's own: True or False by its results_sha256
+    (predict writes the results, then their frames file with their hash), None where it records
+    no hash."""
+    from ..utils.io import read_json, sha256_file
+
+    path = frames_file(results)
+    if not path.is_file():
+        return None, None
+    frames = read_json(path)
+    theirs = frames.get("results_sha256") if isinstance(frames, Mapping) else None
+    return frames, (theirs == sha256_file(results) if isinstance(theirs, str) else None)
+
+
 def check_results(results: list, persons, path: Any, force: bool = False) -> list[str]:
     """A COCO results list beside `persons`: every image id the set's, and `predict`'s companion
     `.frames.json` (where there is one) about this set."""
@@ -86,16 +101,13 @@ def check_results(results: list, persons, path: Any, force: bool = False) -> lis
             raise FlyposeError(f"{msg} Predict on {Path(str(persons.source)).name}, or pass {FORCE_OPTION}")
         warnings.append(f"{msg} Used anyway ({FORCE_OPTION})")
     if isinstance(path, (str, Path)):
-        frames_path = frames_file(path)
-        if frames_path.is_file():
-            from ..utils.io import read_json
-
-            frames = read_json(frames_path)
+        frames, own = frames_of(path)
+        if frames is not None:
+            frames_path = frames_file(path)
             theirs = frames.get(KEY) if isinstance(frames, Mapping) else None
-            own = frames.get("results_sha256") if isinstance(frames, Mapping) else None
-            if isinstance(own, str) and own != hashlib.sha256(Path(path).read_bytes()).hexdigest():
-                # predict writes the results, then their frames file with their hash: this one is
-                # another run's (an edited results file, or a run killed between the two writes)
+            if own is False:
+                # another run's frames file: an edited results file, or a run killed between the
+                # two writes
                 warnings.append(f"{frames_path}: belongs to another run of predict (its results_sha256 is not "
                                 f"{Path(path).name}'s); not used, the results are checked by their image ids only")
                 theirs, frames = None, {}

@@ -736,22 +736,18 @@ def _why_empty(results: Path) -> str:
     """What `predict` recorded beside an empty results file (RESULTS.frames.json, when it is
     that file's own: its results_sha256) about the detections under its threshold, as the end
     of a warning; '' when it recorded nothing."""
-    import hashlib
+    from ..core.identity import frames_file, frames_of
 
-    import orjson
-
-    from ..core.identity import frames_file
-
-    frames = frames_file(results)
     try:
-        record = orjson.loads(frames.read_bytes())
-        own = record.get("results_sha256") == hashlib.sha256(results.read_bytes()).hexdigest()
-        below = record.get("below_threshold") or {}
-    except (OSError, orjson.JSONDecodeError, AttributeError):
+        record, own = frames_of(results)
+    except (OSError, FlyposeError):
         return ""
-    if not own or not below.get("detections"):
+    if own is not True:
         return ""
-    return (f"; {frames.name}: predict kept none of {below['detections']} detection(s), all under its "
+    below = record.get("below_threshold") or {}
+    if not below.get("detections"):
+        return ""
+    return (f"; {frames_file(results).name}: predict kept none of {below['detections']} detection(s), all under its "
             f"--det-threshold, the highest scoring {below['highest_score']:.4f}")
 
 
