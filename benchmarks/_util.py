@@ -103,14 +103,10 @@ def measured_in_rounds(script: str, kinds: tuple[str, ...], rounds: int, *args: 
     return out
 
 
-def median(values: list[float]) -> float:
-    ordered = sorted(values)
-    mid = len(ordered) // 2
-    return ordered[mid] if len(ordered) % 2 else (ordered[mid - 1] + ordered[mid]) / 2
-
-
 def spread(values: list[float], digits: int = 0) -> str:
     """'median (min-max over N rounds)', or the one figure."""
+    from statistics import median
+
     if len(values) == 1:
         return f"{values[0]:.{digits}f}"
     return f"{median(values):.{digits}f} ({min(values):.{digits}f}-{max(values):.{digits}f})"

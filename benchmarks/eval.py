@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import installed_python_env  # noqa: E402
+from _util import installed_python_env, ratio_spread  # noqa: E402
 
 CASES = {"dense": dict(n_images=1000, persons_per_image=(140, 160), size_range=(4.0, 40.0)),
          "cocoval": dict(n_images=5000, persons_per_image=7.2, size_range=(8.0, 400.0), empty_fraction=0.45)}
@@ -142,18 +142,15 @@ def main() -> None:
                                               iou_type], check=True, capture_output=True, text=True, env=env).stdout
                         runs[engine].append(json.loads(out.strip().splitlines()[-1]))
                 o, r, p, e, f = (median_run(runs[e]) for e in ("ours", "pycocotools", "parse", "engine", "engine_files"))
-                diff = max(abs(a - b) for a, b in zip(o["stats"], r["stats"]))
-                engine_diff = max(abs(a - b) for a, b in zip(e["stats"], r["stats"]))
+                diff, engine_diff, files_diff = (stat_diff(x, r) for x in (o, e, f))
                 each = ""
                 if args.repeat > 1:
                     ours_s = ", ".join(f"{x['seconds']:.2f}" for x in runs["ours"])
                     ref_s = ", ".join(f"{x['seconds']:.1f}" for x in runs["pycocotools"])
-                    paired = [(a["seconds"] / b["seconds"], c["seconds"] / b["seconds"])
-                              for a, b, c in zip(runs["ours"], runs["parse"], runs["engine"])]
-                    ours_r, engine_r = (sorted(x[i] for x in paired) for i in (0, 1))
+                    seconds = {k: [x["seconds"] for x in v] for k, v in runs.items()}
                     each = (f" | runs: ours {ours_s} s; pycocotools {ref_s} s | against the parse round by round: ours "
-                            f"{ours_r[len(ours_r) // 2]:.2f}x ({ours_r[0]:.2f}-{ours_r[-1]:.2f}), hotcoco alone "
-                            f"{engine_r[len(engine_r) // 2]:.2f}x ({engine_r[0]:.2f}-{engine_r[-1]:.2f})")
+                            f"{ratio_spread(seconds['ours'], seconds['parse'])}, hotcoco alone "
+                            f"{ratio_spread(seconds['engine'], seconds['parse'])}")
                 print(f"{case:<8} {iou_type:<9} {len(gt['images']):>5} images {len(gt['annotations']):>7} persons "
                       f"{len(dets):>7} dets | flypose-data {o['seconds']:7.2f} s {o['rss_mb']:6.0f} MiB | "
                       f"pycocotools {r['seconds']:7.2f} s {r['rss_mb']:6.0f} MiB | "
@@ -162,7 +159,12 @@ def main() -> None:
                       f"hotcoco alone (no check, no extra; max |stat diff| {engine_diff:.1e}) {e['seconds']:.2f} s, "
                       f"{e['seconds'] / p['seconds']:.2f}x it; hotcoco reading the files itself {f['seconds']:.2f} s, "
                       f"{f['seconds'] / p['seconds']:.2f}x it (max |stat diff| "
-                      f"{max(abs(a - b) for a, b in zip(f['stats'], r['stats'])):.1e}){each}", flush=True)
+                      f"{files_diff:.1e}){each}", flush=True)
+
+
+def stat_diff(run: dict, reference: dict) -> float:
+    """The largest difference between a run's stats and the reference's."""
+    return max(abs(a - b) for a, b in zip(run["stats"], reference["stats"]))
 
 
 def median_run(runs: list[dict]) -> dict:

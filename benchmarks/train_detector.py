@@ -20,7 +20,9 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import (measured_in_rounds, median, ratio_spread, second_epoch_rate, spread, time_steps,  # noqa: E402
+from statistics import median  # noqa: E402
+
+from _util import (measured_in_rounds, ratio_spread, second_epoch_rate, spread, time_steps,  # noqa: E402
                    training_arguments)
 
 

@@ -26,7 +26,9 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _util import (keep_freed_buffers, measured_in_rounds, median, ratio_spread, second_epoch_rate,  # noqa: E402
+from statistics import median  # noqa: E402
+
+from _util import (keep_freed_buffers, measured_in_rounds, ratio_spread, second_epoch_rate,  # noqa: E402
                    spread, time_steps, training_arguments)
 
 
