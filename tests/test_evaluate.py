@@ -273,13 +273,11 @@ def test_eval_table_weights_by_images(tmp_path):
     assert res.exit_code == 2 and "results file 'missing.json' of set 'b' not found" in res.output
 
 
-@pytest.mark.parametrize("caps", [None, "auto"])
-def test_per_keypoint_pairs_are_pycocotools_matches(caps):
-    gt = person_set(25, (10, 40), seed=12, keypoints=True)
-    dets = detections(gt, seed=12, keypoints=True)
-    result = evaluate(gt, dets, "keypoints", max_dets=caps)
-    ours = result.per_keypoint
-    ref = reference(gt, dets, "keypoints", max_dets=result.max_dets)
+def reference_per_keypoint(gt: dict, dets: list[dict], max_dets: list[int]) -> tuple[int, np.ndarray, np.ndarray]:
+    """The per-keypoint OKS table from pycocotools' own matches at OKS 0.5 (area all, last cap):
+    matched pairs, per-keypoint sums and counts. A match to annotation id 0 is pycocotools' 'no
+    match' (see evaluate's id-0 note)."""
+    ref = reference(gt, dets, "keypoints", max_dets=max_dets)
     anns = {a["id"]: a for a in gt["annotations"]}
     res = ref.cocoDt.anns
     var = (2 * np.asarray(OKS_SIGMAS)) ** 2
@@ -288,7 +286,7 @@ def test_per_keypoint_pairs_are_pycocotools_matches(caps):
         if e is None or e["aRng"] != ref.params.areaRng[0] or e["maxDet"] != ref.params.maxDets[-1]:
             continue
         for dt_id, gt_id in zip(e["dtIds"], e["dtMatches"][0]):
-            g = anns.get(int(gt_id))
+            g = anns.get(int(gt_id)) if gt_id > 0 else None
             if g is None or g["iscrowd"] or g["num_keypoints"] == 0:
                 continue
             pairs += 1
@@ -298,10 +296,25 @@ def test_per_keypoint_pairs_are_pycocotools_matches(caps):
             e_k = ((dk[:, 0] - gk[:, 0]) ** 2 + (dk[:, 1] - gk[:, 1]) ** 2) / var / (g["area"] + np.spacing(1)) / 2
             sums[v] += np.exp(-e_k[v])
             counts[v] += 1
+    return pairs, sums, counts
+
+
+def assert_per_keypoint_is_pycocotools(result, gt: dict, dets: list[dict]) -> None:
+    pairs, sums, counts = reference_per_keypoint(gt, dets, result.max_dets)
+    ours = result.per_keypoint
     assert ours["matched_pairs"] == pairs > 0
     for i, name in enumerate(ours["keypoints"]):
         assert ours["keypoints"][name]["count"] == counts[i]
         assert ours["keypoints"][name]["mean_oks"] == pytest.approx(sums[i] / counts[i], abs=1e-12)
+
+
+@pytest.mark.parametrize("caps", [None, "auto"])
+def test_per_keypoint_pairs_are_pycocotools_matches(caps):
+    """The table's keypoints are read back from the engine for the matched pairs only: a pair
+    whose keypoints came from another annotation or result would move these means."""
+    gt = person_set(25, (10, 40), seed=12, keypoints=True)
+    dets = detections(gt, seed=12, keypoints=True)
+    assert_per_keypoint_is_pycocotools(evaluate(gt, dets, "keypoints", max_dets=caps), gt, dets)
 
 
 def test_per_keypoint_means_do_not_depend_on_the_order_the_engine_gives_its_pairs():

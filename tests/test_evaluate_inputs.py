@@ -19,7 +19,7 @@ from flypose_data.sources.synthetic import detections, person_set
 
 from .conftest import DATA
 from .reference_matching import pycocotools_matching
-from .test_evaluate import assert_same, reference
+from .test_evaluate import assert_per_keypoint_is_pycocotools, assert_same, reference
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -50,9 +50,9 @@ def test_annotation_id_zero_scores_as_pycocotools(iou_type):
     assert any("id 0" in w and "pycocotools" in w for w in ours.warnings)
     m = match(gt, dets, iou_type)
     assert m.counts() == pycocotools_matching(gt, dets, iou_type, m.max_dets)
-    # and the per-keypoint report still has its pairs
+    # and the per-keypoint table is pycocotools' matches' (its keypoints read from the kept dicts)
     if iou_type == "keypoints":
-        assert ours.per_keypoint["matched_pairs"] > 0
+        assert_per_keypoint_is_pycocotools(ours, gt, dets)
 
 
 def test_duplicate_annotation_ids_are_refused_by_name(tmp_path):

@@ -439,10 +439,8 @@ class _Loaded:
     gt_area: np.ndarray
     gt_crowd: np.ndarray
     gt_nkpt: np.ndarray
-    gt_kp: np.ndarray | None          # [n, K, 3]
     dt_image: np.ndarray              # every result's image id, in input order
     dt_kept: np.ndarray               # input index of each result the engine holds (its id - 1)
-    dt_kp: np.ndarray | None          # [len(dt_kept), K, 3]: the held results' keypoints
     # pycocotools itself scores a ground truth with annotation id 0 (it reads match id 0 as 'no
     # match', hotcoco does not): then the dicts are kept for it
     reference_engine: bool = False
@@ -453,6 +451,22 @@ class _Loaded:
         """Rows of annotation ids (ids are unique: prepare_gt refuses duplicates)."""
         order = np.argsort(self.gt_ids, kind="stable")
         return order[np.searchsorted(self.gt_ids, ids, sorter=order)]
+
+    def keypoints(self, gt_ids: np.ndarray, dt_rows: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """[n, k, 3] keypoints of these ground-truth ids and held results (rows of dt_kept), read
+        back from the engine, which holds them as the files gave them (float64). Only matched
+        pairs need them: a matrix of every annotation would be most of the load's time."""
+        if self.reference_engine:
+            wanted = set(gt_ids.tolist())
+            by_id = {a["id"]: a for a in self.gt_dict["annotations"] if a["id"] in wanted}
+            gt = [by_id[i] for i in gt_ids.tolist()]
+            dt = [self.dt_list[i] for i in dt_rows.tolist()]
+        else:
+            gt = self.coco_gt.load_anns(gt_ids.tolist())
+            dt = self.coco_dt.load_anns((dt_rows + 1).tolist())  # loadRes numbers the held results 1..N
+        none = [0] * 3 * k
+        return (_keypoint_matrix([a.get("keypoints") or none for a in gt], k),
+                _keypoint_matrix([a["keypoints"] for a in dt], k))
 
 
 def _load_gt(gt: dict, iou_type: str, k: int, source: str = "ground truth") -> _Loaded:
@@ -480,17 +494,13 @@ def _load_gt(gt: dict, iou_type: str, k: int, source: str = "ground truth") -> _
     # area and iscrowd
     gt_ids = np.fromiter(map(itemgetter("id"), anns), np.int64, n)
     id_zero = bool((gt_ids == 0).any())
-    gt_kp = None
-    if iou_type == "keypoints":
-        none = [0] * 3 * k
-        gt_kp = _keypoint_matrix([kp if kp else none for kp in kp_lists], k)
     return _Loaded(
         coco_gt=coco_gt, coco_dt=None, images=gt["images"], gt_ids=gt_ids,
         gt_image=np.fromiter(map(itemgetter("image_id"), anns), np.int64, n),
         gt_area=np.fromiter(map(itemgetter("area"), anns), np.float64, n),
         gt_crowd=np.fromiter(map(itemgetter("iscrowd"), anns), np.int8, n),
         gt_nkpt=np.fromiter(map(dict.get, anns, repeat("num_keypoints"), repeat(0)), np.int64, n),
-        gt_kp=gt_kp, dt_image=np.zeros(0, np.int64), dt_kept=np.zeros(0, np.int64), dt_kp=None,
+        dt_image=np.zeros(0, np.int64), dt_kept=np.zeros(0, np.int64),
         reference_engine=id_zero, gt_dict=gt if id_zero else None)
 
 
@@ -509,8 +519,7 @@ def _capped(results: list[dict], image_ids: np.ndarray, cap: int) -> np.ndarray:
     return np.sort(order[rank < cap])
 
 
-def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int, cap: int,
-                 warnings: list[str]) -> None:
+def _add_results(loaded: _Loaded, results: list[dict], cap: int, warnings: list[str]) -> None:
     loaded.dt_image = np.fromiter((r["image_id"] for r in results), np.int64, len(results))
     loaded.dt_kept = _capped(results, loaded.dt_image, cap)
     if len(loaded.dt_kept) < len(results):
@@ -521,7 +530,6 @@ def _add_results(loaded: _Loaded, results: list[dict], iou_type: str, k: int, ca
     if results:
         with contextlib.redirect_stdout(io.StringIO()):
             loaded.coco_dt = loaded.coco_gt.loadRes(results)
-    loaded.dt_kp = _keypoint_matrix([r["keypoints"] for r in results], k) if iou_type == "keypoints" else None
     if loaded.reference_engine:
         loaded.dt_list = results
 
@@ -667,7 +675,7 @@ def _per_keypoint(matches: dict[int, int], loaded: _Loaded, sigmas: list[float])
     # matched to an ignored GT (quirk 1) is not a real pair
     real = (loaded.gt_crowd[gt_idx] == 0) & (loaded.gt_nkpt[gt_idx] > 0)
     dt_idx, gt_idx = dt_idx[real], gt_idx[real]
-    gk, dk = loaded.gt_kp[gt_idx], loaded.dt_kp[dt_idx]
+    gk, dk = loaded.keypoints(loaded.gt_ids[gt_idx], dt_idx, k)
     area = loaded.gt_area[gt_idx]
     vis = gk[:, :, 2] > 0
     e = ((dk[:, :, 0] - gk[:, :, 0]) ** 2 + (dk[:, :, 1] - gk[:, :, 1]) ** 2) / var / (area[:, None] + np.spacing(1)) / 2
@@ -728,7 +736,7 @@ def _inputs(gt: Any, results: Any, iou_type: str, max_dets: Any, sigmas: Any, ca
     if not dets:
         warnings.append("the results list is empty: every stat is 0 (pycocotools would raise)"
                         + (_why_empty(Path(results)) if isinstance(results, (str, Path)) else ""))
-    _add_results(loaded, dets, iou_type, n_kpts, caps[-1], warnings)
+    _add_results(loaded, dets, caps[-1], warnings)
     return _Inputs(loaded, caps, kpt_sigmas, warnings, cat, about)
 
 
