@@ -449,8 +449,9 @@ def test_umask_is_never_read_and_outputs_get_its_mode(tmp_path, monkeypatch):
 
 @pytest.mark.parametrize("size", [0, 1, 65535, 65536, 65537, 200_000, 3 << 20])
 def test_read_bytes_reads_every_size_whole(tmp_path, size):
-    """One read for a small file, the fstat'd rest for a larger one: every size comes back whole
-    (the sizes straddle the first read's 64 KiB and the 1 MiB reads after it)."""
+    """One read for a small file; a larger one read again from its start in one read of its
+    fstat'd size: every size comes back whole (the sizes straddle the first read's 64 KiB and the
+    1 MiB reads after it)."""
     from flypose_data.utils.io import _FIRST_READ, read_bytes
 
     assert _FIRST_READ == 65536

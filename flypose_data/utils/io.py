@@ -220,10 +220,13 @@ def read_bytes(path: str | os.PathLike) -> bytes:
     try:
         # os.read, not a file object: for thousands of small label files the object is most of
         # the cost. A small file is one read (and the empty one that says it ended); a larger
-        # one gets one read of the rest that fstat gives, then reads until the end (it may grow)
+        # one is read again from its start in one read of the size fstat gives, then until the
+        # end (it may grow): one buffer, where joining the first read to the rest copied the
+        # whole file (10 ms for a 17 MB results file, most of it the copy's fresh pages)
         chunks = [os.read(fd, _FIRST_READ)]
-        if len(chunks[0]) == _FIRST_READ and (rest := os.fstat(fd).st_size - _FIRST_READ) > 0:
-            chunks.append(os.read(fd, rest))
+        if len(chunks[0]) == _FIRST_READ and (size := os.fstat(fd).st_size) > _FIRST_READ:
+            os.lseek(fd, 0, os.SEEK_SET)
+            chunks = [os.read(fd, size)]
         while more := os.read(fd, 1 << 20):
             chunks.append(more)
     except IsADirectoryError:  # Linux opens a folder read-only; reading it is the error
@@ -285,7 +288,7 @@ def _array_in_pieces(raw: bytes) -> list | None:
         gap = _OBJECT_GAP.search(raw, pos + ARRAY_PIECE_BYTES, last)
         cut = gap.start() + 1 if gap else last
         try:
-            piece = orjson.loads(b"[" + raw[pos:cut] + b"]")
+            piece = orjson.loads(b"".join((b"[", memoryview(raw)[pos:cut], b"]")))  # one copy of the piece, not three
         except orjson.JSONDecodeError:
             return None
         out.extend(piece)
