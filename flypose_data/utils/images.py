@@ -7,7 +7,10 @@ import os
 import stat
 from contextlib import contextmanager
 from pathlib import Path, PurePosixPath
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
+
+if TYPE_CHECKING:  # numpy is imported where pixels are handled, not on every path lookup
+    import numpy as np
 
 
 def safe_relative(file_name: str) -> str | None:

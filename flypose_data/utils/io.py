@@ -10,11 +10,14 @@ import re
 import secrets
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import TYPE_CHECKING, Any, Iterator
 
 import orjson
 
 from .errors import FlyposeError
+
+if TYPE_CHECKING:  # yaml is imported where YAML is read, not on every JSON read
+    import yaml
 
 
 @contextmanager
