@@ -225,7 +225,7 @@ def read_bytes(path: str | os.PathLike) -> bytes:
         # the cost. A small file is one read (and the empty one that says it ended); a larger
         # one is read again from its start in one read of the size fstat gives, then until the
         # end (it may grow): one buffer, where joining the first read to the rest copied the
-        # whole file (10 ms for a 17 MB results file, most of it the copy's fresh pages)
+        # whole file (the dense eval scene's 17 MB and 26 MB files: 26 ms -> 2.6 ms for both)
         chunks = [os.read(fd, _FIRST_READ)]
         if len(chunks[0]) == _FIRST_READ and (size := os.fstat(fd).st_size) > _FIRST_READ:
             os.lseek(fd, 0, os.SEEK_SET)

@@ -3,8 +3,9 @@ partial decompression) through ctypes. The pose loader reads a 30-200 px person 
 1920x1080 frame; a whole-frame decode is most of its time (4.6-5.8 ms here), a window's 1.5 ms.
 
 Optional: `region_decoder()` is None where no libturbojpeg 3 is found (Debian bookworm ships
-2.1.5, which has no cropping region), and the loader decodes the whole frame with OpenCV as before. It looks, in order, at $FLYPOSE_TURBOJPEG (a library's path), the system's
-libturbojpeg, and the one the `turbojpeg` wheel bundles (`pip install flypose-data[fastjpeg]`).
+2.1.5, which has no cropping region), and the loader decodes the whole frame with OpenCV as
+before. It looks, in order, at $FLYPOSE_TURBOJPEG (a library's path), the system's libturbojpeg,
+and the one the `turbojpeg` wheel bundles (`pip install flypose-data[fastjpeg]`).
 
 The pixels are OpenCV's: both are libjpeg-turbo with the same IDCT and chroma upsampling, and the
 window is decoded with 8 px more on each side (the upsampling reads across a crop's edge;
